@@ -1,0 +1,1 @@
+"""servo_bridge package."""
