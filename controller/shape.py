@@ -35,18 +35,24 @@ def amplitude_ratio(amplitude: float, motors: int, periods: float) -> float:
     return wave_shape(amplitude, motors, periods)["ratio"]
 
 
-def amplitude_for_ratio(ratio: float, motors: int, periods: float, tol: float = 1e-10) -> float:
-    """beta0 (rad) giving A/lambda = ``ratio`` (inverse of :func:`amplitude_ratio`, by bisection).
+def amplitude_for_ratio(ratio: float, motors: int, periods: float, tol: float = 1e-10,
+                        grid: int = 96) -> float:
+    """beta0 (rad) giving A/lambda = ``ratio``: the smallest such beta0 in (0, pi/2].
 
-    Raises UserError when the ratio is not reachable with beta0 in (0, pi/2].
+    A/lambda is not monotonic in beta0 for every N and xi (with half a period on the body it
+    peaks and falls back), so the first crossing is bracketed on a grid, then bisected.
+    Raises UserError when the ratio is not reachable.
     """
     if not (ratio > 0 and math.isfinite(ratio)):
         raise UserError(f"amplitude ratio A/lambda = {ratio!r}: must be a positive number")
-    hi_ratio = amplitude_ratio(MAX_AMPLITUDE, motors, periods)
-    if ratio > hi_ratio:
+    betas = np.linspace(0.0, MAX_AMPLITUDE, grid + 1)
+    ratios = np.array([0.0] + [amplitude_ratio(b, motors, periods) for b in betas[1:]])
+    above = np.nonzero(ratios >= ratio)[0]
+    if above.size == 0:
         raise UserError(f"amplitude ratio A/lambda = {ratio:g} is not reachable with {motors} motors "
-                        f"and {periods:g} period(s): at most {hi_ratio:.3f} (beta0 = pi/2)")
-    lo, hi = 0.0, MAX_AMPLITUDE
+                        f"and {periods:g} period(s): at most {ratios.max():.3f} "
+                        f"(beta0 = {betas[ratios.argmax()]:.3f} rad)")
+    lo, hi = betas[above[0] - 1], betas[above[0]]
     while hi - lo > tol:
         mid = 0.5 * (lo + hi)
         if amplitude_ratio(mid, motors, periods) < ratio:
