@@ -14,6 +14,9 @@ the reason. Services (``std_srvs/Trigger``): ``~/start``, ``~/pause``, ``~/resum
 from __future__ import annotations
 
 import math
+import os
+import threading
+import time
 
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
@@ -31,11 +34,14 @@ from sandswim_ros.topics import JOINT_COMMANDS, joint_names, qos_for
 
 #: Frames a late timer callback may publish at once (1 s); beyond that it skips ahead.
 MAX_CATCH_UP = 50
+#: The frame thread busy-waits this last part (ns) before a deadline instead of sleeping.
+SPIN_NS = 300_000
 
 
 class ControllerNode(Node):
     def __init__(self, cfg: RunConfig, autostart: bool = True, allow_saturation: bool = False,
-                 wait_for_subscribers: int = 0, max_frames: int | None = None, **kwargs):
+                 wait_for_subscribers: int = 0, max_frames: int | None = None,
+                 realtime_priority: int = 0, **kwargs):
         super().__init__("controller", **kwargs)
         self.cfg = cfg
         w = cfg.wave
@@ -57,12 +63,25 @@ class ControllerNode(Node):
         self._frame = 0           # index of the next frame to publish
         self.frames_published = 0
         self.frames_missed = 0
+        self.done = threading.Event()  # set after max_frames
+        self._lock = threading.Lock()  # generator state: frame thread vs. executor callbacks
         self.add_on_set_parameters_callback(self._on_params)
         for name, fn in (("start", self._srv_start), ("pause", self._srv_pause),
                          ("resume", self._srv_resume), ("stop", self._srv_stop)):
             self.create_service(Trigger, f"~/{name}", fn)
-        self.timer = self.create_timer(FRAME_PERIOD_NS / 1e9, self._tick)
         self.create_timer(1.0, self._publish_diagnostics)
+        self.sim_time = bool(self.get_parameter("use_sim_time").value)
+        if self.sim_time:
+            # Under /clock the ROS timer fires as simulated time passes.
+            self.timer = self.create_timer(FRAME_PERIOD_NS / 1e9, self._tick)
+            self._thread = None
+        else:
+            # Wall time: a dedicated thread sleeping to absolute monotonic deadlines keeps the
+            # 50 Hz period independent of executor load (services, parameters, diagnostics).
+            self._stop_thread = threading.Event()
+            self._thread = threading.Thread(target=self._frame_loop, args=(realtime_priority,),
+                                            name="frame-clock", daemon=True)
+            self._thread.start()
 
     # -- time -------------------------------------------------------------------------------
     def _now_ns(self) -> int:
@@ -72,6 +91,38 @@ class ControllerNode(Node):
         return k * FRAME_PERIOD_NS / 1e9
 
     # -- frame loop -------------------------------------------------------------------------
+    def _frame_loop(self, priority: int) -> None:
+        if priority > 0:
+            try:  # Linux: applies to this thread only
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+            except (OSError, AttributeError) as exc:
+                self.get_logger().warning(f"real-time priority {priority} refused ({exc}); running normal")
+        mono0 = None
+        while not self._stop_thread.is_set():
+            if mono0 is None:
+                if self.pub.get_subscription_count() < self._wait_for:
+                    time.sleep(0.005)
+                    continue
+                mono0 = time.monotonic_ns()
+                self._begin(self._now_ns())
+            with self._lock:
+                k = self._frame
+            deadline = mono0 + k * FRAME_PERIOD_NS
+            remaining = deadline - time.monotonic_ns()
+            if remaining > SPIN_NS:
+                time.sleep((remaining - SPIN_NS) / 1e9)
+            while time.monotonic_ns() < deadline:  # the last fraction of a ms: no oversleep
+                pass
+            due = (time.monotonic_ns() - mono0) // FRAME_PERIOD_NS
+            if self._publish_due(due):
+                return
+
+    def _begin(self, now_ns: int) -> None:
+        with self._lock:
+            self._t0_ns = now_ns
+            if self._autostart:
+                self.gen.start(0.0)
+
     def _tick(self) -> None:
         now = self._now_ns()
         if self._t0_ns is None:
@@ -79,27 +130,37 @@ class ControllerNode(Node):
                 return
             if self.pub.get_subscription_count() < self._wait_for:
                 return
-            self._t0_ns = now
-            if self._autostart:
-                self.gen.start(0.0)
-        due = (now - self._t0_ns) // FRAME_PERIOD_NS
-        if due - self._frame >= MAX_CATCH_UP:
-            # Stalled for over a second: resume at the present frame rather than burst stale ones.
-            self.frames_missed += due - self._frame
-            self._frame = due
-        # Publish every frame that is due (normally one): a late callback catches up, so every
-        # 20 ms frame gets its message, as recorders and simulators under sim time need.
-        while self._frame <= due:
-            self._publish_frame(self._frame)
-            if self._max_frames is not None and self.frames_published >= self._max_frames:
-                self.timer.cancel()
-                return
+            self._begin(now)
+        if self._publish_due((now - self._t0_ns) // FRAME_PERIOD_NS):
+            self.timer.cancel()
+
+    def _publish_due(self, due: int) -> bool:
+        """Publish every frame up to index ``due``; True once ``max_frames`` are out."""
+        with self._lock:
+            if due - self._frame >= MAX_CATCH_UP:
+                # Stalled for over a second: resume at the present frame, not a burst of stale ones.
+                self.frames_missed += due - self._frame
+                self._frame = due
+            # Normally one frame; a late wake-up catches up, so every 20 ms frame gets its
+            # message, as recorders and simulators under sim time need.
+            while self._frame <= due:
+                self._publish_frame(self._frame)
+                if self._max_frames is not None and self.frames_published >= self._max_frames:
+                    self.done.set()
+                    return True
+        return False
 
     def _publish_frame(self, k: int) -> None:
         angles = self.gen.angles(self._frame_time(k))
         self.pub.publish(joint_state(self.names, angles, self._t0_ns + k * FRAME_PERIOD_NS))
         self._frame = k + 1
         self.frames_published += 1
+
+    def destroy_node(self):
+        if self._thread is not None:
+            self._stop_thread.set()
+            self._thread.join(timeout=1.0)
+        return super().destroy_node()
 
     def wave_time(self) -> float:
         """Time (s) on the wave's own axis: 0 at the first frame."""
@@ -122,11 +183,12 @@ class ControllerNode(Node):
             check_wave(cand, self.cfg.servo, allow)
         except SafetyError as exc:
             return SetParametersResult(successful=False, reason=str(exc))
-        t = self._frame_time(self._frame)
-        if new["frequency"] != self.gen.frequency:
-            self.gen.set_frequency(new["frequency"], t)
-        if new["amplitude"] != self.gen.amplitude:
-            self.gen.set_amplitude(new["amplitude"], t)
+        with self._lock:
+            t = self._frame_time(self._frame)
+            if new["frequency"] != self.gen.frequency:
+                self.gen.set_frequency(new["frequency"], t)
+            if new["amplitude"] != self.gen.amplitude:
+                self.gen.set_amplitude(new["amplitude"], t)
         self.get_logger().info(f"wave now f = {self.gen.frequency:g} Hz, beta0 = {self.gen.amplitude:.4g} rad")
         return SetParametersResult(successful=True)
 
@@ -138,19 +200,26 @@ class ControllerNode(Node):
         return response
 
     def _srv_start(self, request, response):
-        ok = self._t0_ns is not None and self.gen.state in (State.IDLE, State.STOPPED)
-        if ok:
-            self.gen.start(self._frame_time(self._frame))
+        with self._lock:
+            ok = self._t0_ns is not None and self.gen.state in (State.IDLE, State.STOPPED)
+            if ok:
+                self.gen.start(self._frame_time(self._frame))
         return self._reply(response, ok, "start")
 
+    def _transition(self, response, method, what: str):
+        """Apply a generator transition at the next frame's time (under the frame lock)."""
+        with self._lock:
+            ok = method(self._frame_time(self._frame))
+        return self._reply(response, ok, what)
+
     def _srv_pause(self, request, response):
-        return self._reply(response, self.gen.pause(self._frame_time(self._frame)), "pause")
+        return self._transition(response, self.gen.pause, "pause")
 
     def _srv_resume(self, request, response):
-        return self._reply(response, self.gen.resume(self._frame_time(self._frame)), "resume")
+        return self._transition(response, self.gen.resume, "resume")
 
     def _srv_stop(self, request, response):
-        return self._reply(response, self.gen.stop(self._frame_time(self._frame)), "stop")
+        return self._transition(response, self.gen.stop, "stop")
 
     def _publish_diagnostics(self) -> None:
         level = WARN if self.frames_missed else OK

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 
 from ._common import add_config_arg, finite_float
 
@@ -28,6 +29,8 @@ def register(sub) -> None:
     p.add_argument("--frames", type=int, default=None, metavar="K",
                    help="stop publishing after K frames and exit")
     p.add_argument("--use-sim-time", action="store_true", help="follow /clock")
+    p.add_argument("--realtime-priority", type=int, default=0, metavar="P",
+                   help="SCHED_FIFO priority 1..99 for the frame thread (needs CAP_SYS_NICE; 0 = off)")
     p.set_defaults(func=run)
 
 
@@ -48,14 +51,17 @@ def run(args) -> int:
     from controller.node import ControllerNode
     from sandswim_ros.node_util import run_nodes
 
+    # The frame thread must get the GIL back promptly when its deadline comes.
+    sys.setswitchinterval(0.0005)
     rclpy.init()
     node = ControllerNode(cfg, autostart=not args.no_autostart,
                           allow_saturation=args.allow_saturation,
                           wait_for_subscribers=args.wait_for_subscribers, max_frames=args.frames,
+                          realtime_priority=args.realtime_priority,
                           parameter_overrides=[Parameter("use_sim_time", value=args.use_sim_time)])
     if args.frames is not None:
         try:
-            while rclpy.ok() and node.frames_published < args.frames:
+            while rclpy.ok() and not node.done.is_set():
                 rclpy.spin_once(node, timeout_sec=0.1)
         except KeyboardInterrupt:
             pass
