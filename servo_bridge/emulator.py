@@ -1,0 +1,389 @@
+"""Microcontroller emulator: the firmware of docs/serial_protocol.md, in Python, on a pty.
+
+:class:`McuCore` is the firmware's state machine with time passed in (no I/O, no threads):
+``receive(bytes, t_ns)`` decodes the stream exactly as the firmware must (COBS, CRC, version,
+length, content checks against the CONFIG) and returns the STATUS replies to send;
+``period(t_ns)`` runs the start of one 20 ms output period (watchdog check, latch the newest
+FRAME, build the CD4017 schedule) and reports it.
+
+:class:`McuEmulator` runs a core on a pseudo-terminal (``pty.openpty`` in raw mode) with one
+thread: it reads the host's bytes as they come and starts an output period every 20 ms on the
+monotonic clock. Each period with pulses hands the joint targets (rad, from the inverse
+calibration of the pulses actually produced) to ``on_targets(angles_rad, t_ns)``: the
+hardware-in-the-loop path the simulated robot uses. ``unplug()``/``replug()`` close and recreate
+the pty (as pulling and plugging a USB cable); ``link_path`` is a symlink that always points to
+the current pty, like a udev by-id name, so the host can reconnect to the same path.
+"""
+from __future__ import annotations
+
+import logging
+import os
+import pty
+import select
+import threading
+import time
+import tty
+from dataclasses import dataclass
+from typing import Callable, Sequence
+
+import numpy as np
+
+from . import protocol as P
+from .calibration import ServoCalibration
+from .cd4017 import CounterLayout, FrameSchedule, frame_violation, schedule_frame
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class OutputFrame:
+    """What the counters produced in one output period."""
+
+    t_ns: int                          # period start
+    index: int                         # period number since start
+    pulses_us: tuple[int, ...] | None  # None: no pulses (limp, waiting, unconfigured)
+    schedule: FrameSchedule | None
+    watchdog: P.Watchdog
+    reason: str                        # "frame" | "limp" | "waiting" | "hold" | "neutral" | "unconfigured"
+
+
+class McuCore:
+    """The firmware's behaviour, time injected (``t_ns``: any monotonic nanosecond clock)."""
+
+    def __init__(self, boot_ns: int = 0):
+        self.decoder = P.StreamDecoder()
+        self.config: P.ConfigMsg | None = None
+        self.layout: CounterLayout | None = None
+        self.watchdog = P.Watchdog.WAITING
+        self.boot_ns = boot_ns
+        self._seq_out = P.SeqCounter()
+        self._last_seq: int | None = None
+        self._ack_seq = 0
+        self._latest: P.FrameMsg | None = None        # newest accepted FRAME
+        self._held: tuple[int, ...] | None = None     # newest accepted FRAME without LIMP
+        self._last_frame_ns: int | None = None
+        self._output = False
+        self.frames_ok = 0
+        self.rejected = 0
+        self.seq_gaps = 0
+        self.output_frames = 0
+        self.periods = 0
+        self._now = boot_ns
+        #: Set to a list to record every accepted FRAME as (seq, pulses_us, limp, t_ns).
+        self.frame_log: list | None = None
+
+    # -- receiving -------------------------------------------------------------------------
+    def receive(self, data: bytes, t_ns: int) -> bytes:
+        """Process bytes from the host; return the bytes to send back (STATUS replies)."""
+        self._now = t_ns
+        out = bytearray()
+        for pkt in self.decoder.feed(data):
+            self._ack_seq = pkt.seq
+            self._handle(pkt, t_ns)
+            out += self.status_bytes()
+        return bytes(out)
+
+    def _handle(self, pkt: P.Packet, t_ns: int) -> None:
+        try:
+            msg = P.parse_message(pkt)
+        except P.ProtocolError as exc:
+            log.debug("rejected packet seq %d: %s", pkt.seq, exc)
+            self.rejected += 1
+            return
+        if isinstance(msg, P.ConfigMsg):
+            self._configure(msg)
+        elif isinstance(msg, P.FrameMsg):
+            self._frame(msg, pkt.seq, t_ns)
+        elif isinstance(msg, P.PingMsg):
+            pass
+        else:  # a STATUS sent to the MCU: not a host message
+            self.rejected += 1
+
+    def _configure(self, cfg: P.ConfigMsg) -> None:
+        if not 0 < cfg.gap_us < cfg.frame_us or cfg.max_us >= cfg.frame_us:
+            self.rejected += 1
+            return
+        self.config = cfg
+        self.layout = CounterLayout(cfg.counter_channels, cfg.max_us, cfg.gap_us, cfg.frame_us)
+        self.watchdog = P.Watchdog.WAITING
+        self._latest = self._held = None
+        self._last_frame_ns = None
+        self._last_seq = None          # the next FRAME is not a sequence gap
+
+    def _frame(self, msg: P.FrameMsg, seq: int, t_ns: int) -> None:
+        cfg = self.config
+        if cfg is None or len(msg.pulses_us) != cfg.n_channels:
+            self.rejected += 1
+            return
+        if not msg.limp:
+            if any(p < cfg.min_us or p > cfg.max_us for p in msg.pulses_us) or \
+                    frame_violation(msg.pulses_us, self.layout) is not None:
+                self.rejected += 1
+                return
+            self._held = tuple(msg.pulses_us)
+        self.seq_gaps += P.seq_gap(self._last_seq, seq)
+        self._last_seq = seq
+        self._latest = msg
+        self._last_frame_ns = t_ns
+        self.watchdog = P.Watchdog.OK
+        self.frames_ok += 1
+        if self.frame_log is not None:
+            self.frame_log.append((seq, tuple(msg.pulses_us), msg.limp, t_ns))
+
+    # -- output periods --------------------------------------------------------------------
+    def period(self, t_ns: int) -> tuple[OutputFrame, bytes]:
+        """Start an output period at ``t_ns``: returns what it outputs, and any STATUS to send."""
+        self._now = t_ns
+        send = b""
+        cfg = self.config
+        if (self.watchdog == P.Watchdog.OK and cfg is not None
+                and t_ns - self._last_frame_ns > cfg.watchdog_ms * 1_000_000):
+            self.watchdog = P.Watchdog.TRIPPED
+            log.warning("watchdog tripped: no frame for %d ms, fail-safe %s",
+                        (t_ns - self._last_frame_ns) // 1_000_000, cfg.failsafe.name)
+            send = b"pending"
+        pulses, reason = self._select_output()
+        self._output = pulses is not None
+        sched = schedule_frame(pulses, self.layout) if pulses is not None else None
+        if pulses is not None:
+            self.output_frames += 1
+        out = OutputFrame(t_ns, self.periods, pulses, sched, self.watchdog, reason)
+        self.periods += 1
+        if send:
+            send = self.status_bytes()     # after the output decision: reports the new state
+        return out, send
+
+    def _select_output(self) -> tuple[tuple[int, ...] | None, str]:
+        cfg = self.config
+        if cfg is None:
+            return None, "unconfigured"
+        if self.watchdog == P.Watchdog.WAITING:
+            return None, "waiting"
+        if self.watchdog == P.Watchdog.OK:
+            if self._latest.limp:
+                return None, "limp"
+            return tuple(self._latest.pulses_us), "frame"
+        if cfg.failsafe == P.Failsafe.HOLD:
+            return self._held, "hold"
+        if cfg.failsafe == P.Failsafe.NEUTRAL:
+            return tuple(cfg.neutral_us), "neutral"
+        return None, "limp"
+
+    # -- status ----------------------------------------------------------------------------
+    def status(self) -> P.StatusMsg:
+        d = self.decoder
+        flags = ((P.STATUS_FLAG_CONFIGURED if self.config is not None else 0)
+                 | (P.STATUS_FLAG_OUTPUT if self._output else 0)
+                 | (P.STATUS_FLAG_LAST_LIMP if self._latest is not None and self._latest.limp else 0))
+        return P.StatusMsg(
+            ack_seq=self._ack_seq, frames_ok=self.frames_ok, crc_errors=d.crc_errors,
+            framing_errors=d.framing_errors + d.overflows, rejected=self.rejected,
+            seq_gaps=self.seq_gaps, output_frames=self.output_frames,
+            uptime_ms=max(0, (self._now - self.boot_ns) // 1_000_000), watchdog=self.watchdog,
+            failsafe=self.config.failsafe if self.config is not None else P.Failsafe.LIMP,
+            flags=flags)
+
+    def status_bytes(self) -> bytes:
+        return P.encode_message(self.status(), self._seq_out.next())
+
+
+TargetsCallback = Callable[[np.ndarray, int], None]
+OutputCallback = Callable[[OutputFrame], None]
+
+
+def _as_calibration(cal) -> ServoCalibration | None:
+    if cal is None or isinstance(cal, ServoCalibration):
+        return cal
+    if hasattr(cal, "servo"):                       # a RunConfig
+        return ServoCalibration.from_config(cal)
+    return ServoCalibration(cal)                    # a sequence of Calibration
+
+
+class McuEmulator:
+    """The emulated microcontroller on a pty (or any fd), or fed in-process with :meth:`feed`.
+
+    ``McuEmulator(None, cal)`` creates a pty pair; the host opens :attr:`path` (or
+    :attr:`link_path` when given, a symlink kept pointing at the current pty). ``fd_or_path``
+    may also be an open file descriptor or a device path to use instead. ``calibration``
+    (ServoCalibration, RunConfig or list of Calibration) maps output pulses back to joint angles
+    for ``on_targets(angles_rad, t_ns)``; ``on_output(OutputFrame)`` sees every period.
+    """
+
+    def __init__(self, fd_or_path: int | str | None = None, calibration=None,
+                 on_targets: TargetsCallback | None = None,
+                 on_output: OutputCallback | None = None, link_path: str | None = None,
+                 clock: Callable[[], int] = time.monotonic_ns, frame_ns: int = 20_000_000):
+        self.calibration = _as_calibration(calibration)
+        self.on_targets = on_targets
+        self.on_output = on_output
+        self.link_path = link_path
+        self.clock = clock
+        self.frame_ns = int(frame_ns)
+        self.core = McuCore(boot_ns=clock())
+        self._lock = threading.RLock()
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+        self._fd: int | None = None
+        self._slave_fd: int | None = None
+        self.path: str | None = None
+        self.outputs_seen = 0
+        self.bytes_in = 0
+        self._own_pty = fd_or_path is None
+        self._open(fd_or_path)
+
+    # -- device ----------------------------------------------------------------------------
+    def _open(self, fd_or_path) -> None:
+        if fd_or_path is None:
+            master, slave = pty.openpty()
+            tty.setraw(slave)               # the slave's line discipline: raw bytes both ways
+            os.set_blocking(master, False)
+            self._fd, self._slave_fd = master, slave   # keep the slave open: no EIO on master
+            self.path = os.ttyname(slave)
+        elif isinstance(fd_or_path, int):
+            self._fd = fd_or_path
+            os.set_blocking(self._fd, False)
+        else:
+            self._fd = os.open(fd_or_path, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
+            if os.isatty(self._fd):
+                tty.setraw(self._fd)
+            self.path = fd_or_path
+        if self.link_path and self.path:
+            tmp = f"{self.link_path}.tmp{os.getpid()}"
+            try:
+                os.unlink(tmp)
+            except FileNotFoundError:
+                pass
+            os.symlink(self.path, tmp)
+            os.replace(tmp, self.link_path)       # atomic: the host never sees a missing link
+
+    @property
+    def plugged(self) -> bool:
+        return self._fd is not None
+
+    def unplug(self) -> None:
+        """Close the pty, as pulling the USB cable: the host's reads fail with EIO.
+
+        The emulated MCU keeps running (it is powered separately), so its watchdog trips.
+        """
+        with self._lock:
+            for fd in (self._fd, self._slave_fd):
+                if fd is not None:
+                    try:
+                        os.close(fd)
+                    except OSError:
+                        pass
+            self._fd = self._slave_fd = None
+            if self.link_path:
+                try:
+                    os.unlink(self.link_path)
+                except FileNotFoundError:
+                    pass
+
+    def replug(self) -> str:
+        """Create a fresh pty (and repoint ``link_path``); returns the new pty path."""
+        with self._lock:
+            if self._fd is None:
+                if not self._own_pty:
+                    raise RuntimeError("replug() needs an emulator that created its own pty")
+                self._open(None)
+                self.core.decoder.reset()
+            return self.path
+
+    # -- in-process use --------------------------------------------------------------------
+    def feed(self, data: bytes, t_ns: int | None = None) -> bytes:
+        """Process host bytes; return the reply bytes (also written to the pty if open)."""
+        with self._lock:
+            t = self.clock() if t_ns is None else t_ns
+            self.bytes_in += len(data)
+            reply = self.core.receive(data, t)
+            self._write(reply)
+            return reply
+
+    def tick(self, t_ns: int | None = None) -> OutputFrame:
+        """Run one output period now (or at ``t_ns``) and deliver it to the callbacks."""
+        with self._lock:
+            t = self.clock() if t_ns is None else t_ns
+            out, send = self.core.period(t)
+            self._write(send)
+        self._deliver(out)
+        return out
+
+    def _deliver(self, out: OutputFrame) -> None:
+        self.outputs_seen += 1
+        if self.on_output is not None:
+            self.on_output(out)
+        if out.pulses_us is not None and self.on_targets is not None and self.calibration:
+            self.on_targets(self.calibration.angles(out.pulses_us), out.t_ns)
+
+    def _write(self, data: bytes) -> None:
+        if not data or self._fd is None:
+            return
+        try:
+            os.write(self._fd, data)
+        except (BlockingIOError, OSError):
+            pass   # host not reading (buffer full) or gone: a UART would drop the bytes too
+
+    # -- the loop --------------------------------------------------------------------------
+    def start(self) -> "McuEmulator":
+        """Run the emulator in a background thread (reads the pty, periods every 20 ms)."""
+        self._stop.clear()
+        self._thread = threading.Thread(target=self.run, name="mcu-emulator", daemon=True)
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=2)
+            self._thread = None
+
+    def close(self) -> None:
+        self.stop()
+        self.unplug()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    def run(self, duration_s: float | None = None) -> None:
+        """Read host bytes and run output periods until :meth:`stop` (or ``duration_s``)."""
+        next_period = self.clock()
+        end = None if duration_s is None else next_period + int(duration_s * 1e9)
+        while not self._stop.is_set():
+            now = self.clock()
+            if end is not None and now >= end:
+                return
+            if now >= next_period:
+                self.tick(next_period)
+                next_period += self.frame_ns
+                if now - next_period > self.frame_ns:       # fell behind (suspended): skip
+                    next_period = now + self.frame_ns
+                continue
+            wait = (next_period - now) / 1e9
+            fd = self._fd
+            if fd is None:
+                time.sleep(min(wait, 0.005))
+                continue
+            try:
+                ready, _, _ = select.select([fd], [], [], min(wait, 0.005))
+            except (OSError, ValueError):
+                continue                       # fd closed under us by unplug()
+            if ready:
+                try:
+                    data = os.read(fd, 4096)
+                except BlockingIOError:
+                    continue
+                except OSError:
+                    # EIO: nobody has the slave open (cannot happen while we hold it) or the
+                    # fd was closed by unplug(): wait for replug.
+                    time.sleep(0.002)
+                    continue
+                if data:
+                    self.feed(data, self.clock())
+
+
+def pulses_of(schedules: Sequence[OutputFrame]) -> list[tuple[int, ...] | None]:
+    """The pulse tuples of a list of output periods (None for periods without pulses)."""
+    return [o.pulses_us for o in schedules]
