@@ -204,6 +204,9 @@ class BagWriter:
         log_time_ns = int(log_time_ns)
         if log_time_ns < 0:
             raise BagError(f"{topic}: log time {log_time_ns} ns is negative")
+        # a chunk spans less than chunk_seconds of log time: close it before this message
+        if self._chunk_first_ns is not None and abs(log_time_ns - self._chunk_first_ns) >= self._chunk_ns:
+            self.flush()
         seq = self._sequence.get(topic, 0)
         self._sequence[topic] = seq + 1
         self._mcap.add_message(
@@ -214,8 +217,6 @@ class BagWriter:
         self.bytes_written += len(data)
         if self._chunk_first_ns is None:
             self._chunk_first_ns = log_time_ns
-        elif abs(log_time_ns - self._chunk_first_ns) > self._chunk_ns:
-            self.flush()
 
     # -- lifecycle -----------------------------------------------------------------------------
     def flush(self) -> None:

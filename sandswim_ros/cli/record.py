@@ -1,0 +1,69 @@
+"""``sandswim record``: record live topics into a rosbag2-compatible MCAP bag."""
+from __future__ import annotations
+
+import argparse
+
+from ._common import finite_float
+
+DESCRIPTION = """\
+Record live ROS 2 topics into OUT.mcap (rosbag2 layout, CONTRACT §4; readable by `ros2 bag` and
+the rosbags library). Messages are stored raw (CDR as received) with the QoS their publishers
+offer (the transient-local /sandswim/run_config is received even if published before recording
+started). Log time = reception time; publish time = header.stamp when the message has one.
+
+Without TOPICS every topic that appears is recorded (except /rosout and /parameter_events);
+topics that appear later are picked up within 0.2 s. Ctrl-C (SIGINT) or SIGTERM closes the file
+cleanly; if the recorder is killed (SIGKILL, power loss) at most the last chunk
+(--chunk-seconds of data) is lost: recover the rest with `sandswim bag repair OUT.mcap`.
+"""
+
+
+def register(sub) -> None:
+    p = sub.add_parser("record", help="record live topics into an MCAP bag",
+                       description=DESCRIPTION, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("out", metavar="OUT.mcap", help="bag file to write (overwritten)")
+    p.add_argument("topics", metavar="TOPICS", nargs="*",
+                   help="topics to record (default: all)")
+    p.add_argument("--duration", type=finite_float, default=None, metavar="S",
+                   help="stop after S seconds (default: until Ctrl-C)")
+    p.add_argument("--chunk-seconds", type=finite_float, default=0.5, metavar="S",
+                   help="close a chunk at least every S seconds, bounding the loss if the "
+                        "recorder is killed (0.05-10 s, default 0.5)")
+    p.add_argument("--compression", choices=("zstd", "lz4", "none"), default="zstd",
+                   help="chunk compression (default zstd; lz4 is faster for camera images)")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    import logging
+    import signal
+    import threading
+
+    import rclpy
+    from rclpy.signals import SignalHandlerOptions
+
+    from sandswim_core.errors import UserError
+    from sandswim_ros.bag.record import record
+
+    if not 0.05 <= args.chunk_seconds <= 10:
+        raise UserError(f"--chunk-seconds {args.chunk_seconds}: must be in [0.05, 10] s")
+    if args.duration is not None and args.duration <= 0:
+        raise UserError(f"--duration {args.duration}: must be > 0 s")
+    log = logging.getLogger("sandswim.record")
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
+    try:
+        stats = record(args.out, args.topics or None, duration=args.duration, stop=stop,
+                       chunk_seconds=args.chunk_seconds, compression=args.compression,
+                       on_start=lambda r: print(f"recording to {args.out} "
+                                                f"({'all topics' if not args.topics else ' '.join(args.topics)}); "
+                                                "Ctrl-C to stop", flush=True))
+    finally:
+        rclpy.try_shutdown()
+    print(f"wrote {args.out}: {stats.messages} messages, {stats.bytes / 1e6:.1f} MB")
+    for topic, t in sorted(stats.topics.items()):
+        print(f"  {topic} [{t.type_name}]: {t.count}")
+    log.info("largest writer backlog: %d messages", stats.queued_max)
+    return 0
