@@ -1,0 +1,335 @@
+"""Linking detections into the head and tail tracks: identity, prediction, gaps, status.
+
+:class:`FrameTracker` runs frame by frame (the offline pipeline and the live ROS node share
+it). Each marker is searched in a small window around its constant-velocity prediction; a
+marker that is not found is ``predicted`` for up to ``max_predict_s`` and ``lost`` after that;
+lost (or never seen) markers are searched in the whole frame and re-acquired only where the
+geometry fits (distance to the other marker, distance to where it was). Candidates must look
+like the marker: its colour is learned from the first confident detections (or given by the
+calibration's colour hint), which keeps hands, the tether wire and bed look-alikes out.
+
+Identity: at the start the head is the marker further along the expected heading
+(``robot.start.heading``); afterwards by continuity. Whenever both are seen the head must be
+ahead of the tail along the direction of travel; if not, the labels are swapped back and the
+swap is reported. :func:`fill_gaps` then (offline) interpolates short gaps between detections
+and marks long ones ``lost`` - positions are never invented over long gaps.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import locate, preprocess
+from .calibration import Calibration
+
+DETECTED, PREDICTED, INTERPOLATED, LOST = "detected", "predicted", "interpolated", "lost"
+STATUSES = (DETECTED, PREDICTED, INTERPOLATED, LOST)
+NAMES = ("head", "tail")
+
+
+@dataclass
+class TrackerParams:
+    """Tuning of the linker (times in s, speeds in m/s, colours in BGR units)."""
+
+    min_score: float = 0.55          # snr >= ~6
+    max_predict_s: float = 0.10      # online prediction horizon before a marker is lost
+    max_gap_s: float = 0.25          # offline: longest gap that is interpolated
+    max_speed: float = 1.5           # fastest credible marker speed (sets search windows)
+    colour_tol: float = 70.0         # max BGR distance from the learned marker colour
+    learn_frames: int = 15           # detections used to learn each marker's colour
+    global_every: int = 2            # frames between whole-frame searches while a marker is lost
+
+
+@dataclass
+class MarkerState:
+    name: str
+    xy: np.ndarray | None = None      # last detected pixel position
+    vel: np.ndarray = field(default_factory=lambda: np.zeros(2))  # px/s
+    t_last: float = -math.inf        # time of the last detection (s)
+    colour: np.ndarray | None = None  # learned BGR appearance
+    n_det: int = 0
+    noise: tuple[float, float] | None = None
+    noise_age: int = 0
+
+    def predict(self, t: float) -> np.ndarray | None:
+        if self.xy is None:
+            return None
+        return self.xy + self.vel * (t - self.t_last)
+
+
+@dataclass
+class Observation:
+    """One marker in one frame: pixel position (NaN when lost), score in [0, 1], status."""
+
+    x: float
+    y: float
+    score: float
+    status: str
+
+
+@dataclass
+class SwapEvent:
+    t: float
+    reason: str
+
+
+class FrameTracker:
+    """Online head/tail tracker: call :meth:`update` with each frame (BGR) and its time (s)."""
+
+    def __init__(self, calib: Calibration, cfg=None, params: TrackerParams | None = None):
+        self.calib = calib
+        self.params = params or TrackerParams()
+        self.radius = calib.marker_radius_px()
+        heading = float(cfg.robot.start.heading) if cfg is not None else 0.0
+        self.travel = np.array([math.cos(heading), math.sin(heading)])   # world unit vector
+        if cfg is not None:
+            sep = (cfg.robot.segments - 1) * cfg.robot.segment_length
+        else:
+            sep = 0.41
+        self.sep_range = (0.45 * sep, 1.15 * sep)                       # head-tail distance, m
+        self.states = {n: MarkerState(n) for n in NAMES}
+        self.specs: dict[str, preprocess.FeatureSpec] | None = None
+        self.swaps: list[SwapEvent] = []
+        self.frame_index = 0
+        self._last_global = -10**9
+
+    # ---- set-up on the first frame ------------------------------------------------------------------
+    def _init_specs(self, img: np.ndarray) -> None:
+        bed = preprocess.bed_colour(img)
+        self.bed = bed
+        specs = {}
+        for n in NAMES:
+            hint = self.calib.marker_colors.get(n)
+            d = preprocess.colour_direction(hint, bed) if hint is not None else None
+            specs[n] = preprocess.FeatureSpec(self.radius, preprocess.unit(bed), d)
+            if hint is not None:
+                self.states[n].colour = np.asarray(hint, float)
+                self.states[n].n_det = self.params.learn_frames  # a given colour is not re-learned
+        self.specs = specs
+
+    # ---- geometry helpers ---------------------------------------------------------------------------
+    def _world(self, xy: np.ndarray) -> np.ndarray:
+        return self.calib.image_to_world(np.asarray(xy, float).reshape(1, 2))[0]
+
+    def _max_step_px(self, dt: float) -> float:
+        """Farthest a marker can move in ``dt`` s (px)."""
+        return self.params.max_speed * dt * self.calib.pixels_per_metre()
+
+    def _looks_right(self, c: locate.Candidate, st: MarkerState) -> bool:
+        if c.score < self.params.min_score:
+            return False
+        if st.colour is not None and st.n_det >= 3:
+            return float(np.linalg.norm(c.colour - st.colour)) <= self.params.colour_tol
+        return True
+
+    # ---- per frame ------------------------------------------------------------------------------------
+    def update(self, img: np.ndarray, t: float) -> dict[str, Observation]:
+        """Track both markers in frame ``img`` taken at ``t`` s; returns name -> Observation."""
+        if self.specs is None:
+            self._init_specs(img)
+        found: dict[str, locate.Candidate | None] = {n: None for n in NAMES}
+        for n in NAMES:
+            st = self.states[n]
+            if st.xy is None or t - st.t_last > self.params.max_predict_s:
+                continue
+            found[n] = self._search_near(img, st, t)
+        # Two markers never share a detection.
+        if found["head"] is not None and found["tail"] is not None and \
+                np.hypot(*(found["head"].xy - found["tail"].xy)) < 2 * self.radius:
+            worse = min(NAMES, key=lambda n: found[n].score)
+            found[worse] = None
+        missing = [n for n in NAMES if found[n] is None]
+        if missing and self.frame_index - self._last_global >= self.params.global_every:
+            self._last_global = self.frame_index
+            self._reacquire(img, t, found, missing)
+        self._check_identity(found, t)
+        out = {}
+        for n in NAMES:
+            st = self.states[n]
+            c = found[n]
+            if c is not None:
+                self._accept(st, c, t)
+                out[n] = Observation(c.x, c.y, c.score, DETECTED)
+            elif st.xy is not None and t - st.t_last <= self.params.max_predict_s:
+                p = st.predict(t)
+                out[n] = Observation(float(p[0]), float(p[1]), 0.0, PREDICTED)
+            else:
+                out[n] = Observation(math.nan, math.nan, 0.0, LOST)
+        self.frame_index += 1
+        return out
+
+    def _search_near(self, img: np.ndarray, st: MarkerState, t: float) -> locate.Candidate | None:
+        pred = st.predict(t)
+        dt = t - st.t_last
+        speed = float(np.hypot(*st.vel))
+        half = 1.5 * self.radius + 3.0 + 0.5 * speed * dt
+        if dt > 0.03:  # after misses the marker may have turned: widen with the time missed
+            half += min(self._max_step_px(dt), 8 * self.radius)
+        spec = self.specs[st.name]
+        refresh = st.noise is None or st.noise_age >= 10
+        cands, noise = locate.locate_roi(img, pred, int(math.ceil(half)), spec,
+                                         noise=None if refresh else st.noise)
+        if refresh:
+            st.noise, st.noise_age = noise, 0
+        st.noise_age += 1
+        good = [c for c in cands if self._looks_right(c, st)]
+        if not good:
+            return None
+        return min(good, key=lambda c: np.hypot(*(c.xy - pred)) / self.radius + 2 * (1 - c.score))
+
+    def _reacquire(self, img: np.ndarray, t: float, found: dict, missing: list[str]) -> None:
+        """Whole-frame search for the ``missing`` markers, gated by geometry and appearance."""
+        hh, th = self.specs["head"].hint, self.specs["tail"].hint
+        shared = (hh is None and th is None) or (
+            hh is not None and th is not None and np.allclose(hh, th, atol=0.05))
+        pools = {}
+        if shared:
+            cands = locate.locate_global(img, self.specs["head"], max_n=10)
+            pools = {n: cands for n in NAMES}
+        else:
+            pools = {n: locate.locate_global(img, self.specs[n], max_n=6) for n in missing}
+        taken = [found[n].xy for n in NAMES if found[n] is not None]
+
+        def free(c):
+            return all(np.hypot(*(c.xy - p)) > 2 * self.radius for p in taken)
+
+        if len(missing) == 2 and self.states["head"].xy is None and self.states["tail"].xy is None:
+            self._initialise(found, pools)
+            return
+        for n in missing:
+            st = self.states[n]
+            other = "tail" if n == "head" else "head"
+            best, best_cost = None, math.inf
+            for c in pools.get(n, []):
+                if not free(c) or not self._looks_right(c, st):
+                    continue
+                w = self._world(c.xy)
+                cost = 2 * (1 - c.score)
+                if found[other] is not None:
+                    d = float(np.hypot(*(w - self._world(found[other].xy))))
+                    if not self.sep_range[0] <= d <= self.sep_range[1]:
+                        continue
+                    # The head lies ahead of the tail along the direction of travel.
+                    ahead = float(np.dot(w - self._world(found[other].xy), self.travel))
+                    if (n == "head") != (ahead > 0):
+                        continue
+                if st.xy is not None:
+                    reach = self._max_step_px(t - st.t_last) + 3 * self.radius
+                    dist = float(np.hypot(*(c.xy - st.xy)))
+                    if dist > reach:
+                        continue
+                    cost += dist / reach
+                if cost < best_cost:
+                    best, best_cost = c, cost
+            if best is not None:
+                found[n] = best
+                taken.append(best.xy)
+                # Velocity is unknown after a loss: start again from rest.
+                if t - st.t_last > self.params.max_predict_s:
+                    st.vel = np.zeros(2)
+
+    def _initialise(self, found: dict, pools: dict) -> None:
+        """First sight of both: the best-scoring pair at a plausible head-tail distance; the
+        head is the one further along the expected heading."""
+        best, best_s = None, -1.0
+        heads = [c for c in pools["head"] if c.score >= self.params.min_score]
+        tails = [c for c in pools["tail"] if c.score >= self.params.min_score]
+        for a in heads:
+            for b in tails:
+                if a is b:
+                    continue
+                wa, wb = self._world(a.xy), self._world(b.xy)
+                d = float(np.hypot(*(wa - wb)))
+                if not self.sep_range[0] <= d <= self.sep_range[1]:
+                    continue
+                if np.dot(wa - wb, self.travel) <= 0:
+                    continue
+                s = a.score + b.score
+                if s > best_s:
+                    best, best_s = (a, b), s
+        if best is not None:
+            found["head"], found["tail"] = best
+
+    def _check_identity(self, found: dict, t: float) -> None:
+        h, tl = found["head"], found["tail"]
+        if h is None or tl is None:
+            return
+        d = self._world(h.xy) - self._world(tl.xy)
+        if float(np.dot(d, self.travel)) < 0:
+            found["head"], found["tail"] = tl, h
+            sh, stt = self.states["head"], self.states["tail"]
+            # Swap the learned states too so continuity follows the corrected labels.
+            for attr in ("xy", "vel", "t_last", "noise"):
+                a, b = getattr(sh, attr), getattr(stt, attr)
+                setattr(sh, attr, b)
+                setattr(stt, attr, a)
+            self.swaps.append(SwapEvent(float(t), "head fell behind the tail along the direction "
+                                                  "of travel; labels swapped back"))
+        else:
+            # Follow slow turns: the travel direction is the running mean head-tail direction.
+            u = d / max(float(np.hypot(*d)), 1e-9)
+            v = 0.99 * self.travel + 0.01 * u
+            self.travel = v / max(float(np.hypot(*v)), 1e-9)
+
+    def _accept(self, st: MarkerState, c: locate.Candidate, t: float) -> None:
+        if st.xy is not None and 0 < t - st.t_last <= self.params.max_predict_s:
+            st.vel = (c.xy - st.xy) / (t - st.t_last)
+        st.xy = c.xy
+        st.t_last = t
+        if st.n_det < self.params.learn_frames:
+            st.colour = c.colour if st.colour is None else (st.colour * st.n_det + c.colour) / (st.n_det + 1)
+        st.n_det += 1
+
+
+# --------------------------------------------------------------------------------------------
+# Offline gap handling
+# --------------------------------------------------------------------------------------------
+def fill_gaps(t: np.ndarray, xy: np.ndarray, status: np.ndarray, max_gap_s: float,
+              max_predict_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """Replace online predictions by what the whole track supports.
+
+    ``xy`` (T x 2) and ``status`` come from the online pass. A run of frames without detection
+    whose bracketing detections are at most ``max_gap_s`` apart is ``interpolated`` (a cubic
+    through up to 4 detections on each side); a run at the end of the track (no detection
+    after it) keeps its ``predicted`` points within ``max_predict_s`` of the last detection;
+    everything else is ``lost`` with NaN positions.
+    """
+    t = np.asarray(t, float)
+    xy = np.array(xy, float)
+    status = np.array(status, dtype=object)
+    det = np.nonzero(status == DETECTED)[0]
+    i = 0
+    n = len(t)
+    while i < n:
+        if status[i] == DETECTED:
+            i += 1
+            continue
+        j = i
+        while j < n and status[j] != DETECTED:
+            j += 1
+        # Frames i..j-1 have no detection.
+        before = i - 1 if i > 0 else None
+        after = j if j < n else None
+        if before is not None and after is not None and t[after] - t[before] <= max_gap_s:
+            k = np.searchsorted(det, before)
+            lo, hi = max(0, k - 3), min(len(det), k + 5)
+            idx = det[lo:hi]
+            deg = min(3, len(idx) - 1)
+            tt = t[idx] - t[before]
+            for d in range(2):
+                coef = np.polyfit(tt, xy[idx, d], deg)
+                xy[i:j, d] = np.polyval(coef, t[i:j] - t[before])
+            status[i:j] = INTERPOLATED
+        elif before is not None and after is None:
+            for k in range(i, j):
+                if status[k] == PREDICTED and t[k] - t[before] <= max_predict_s:
+                    continue
+                status[k] = LOST
+                xy[k] = np.nan
+        else:
+            status[i:j] = LOST
+            xy[i:j] = np.nan
+        i = j
+    return xy, status

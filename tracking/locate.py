@@ -1,0 +1,157 @@
+"""Marker detection: candidate blobs of the marker's size, with sub-pixel centres and a score.
+
+Two entry points: :func:`locate_roi` searches a small window around a predicted position (the
+fast path, used on almost every frame) and :func:`locate_global` scans the whole (downsampled)
+frame to start a track or find a lost marker. Both return :class:`Candidate` s sorted by score.
+
+The score of a candidate is ``snr / (snr + 5)`` in (0, 1), where ``snr`` is the feature peak
+above the window's median in units of its robust spread (1.4826 x MAD); 0.5 means snr = 5.
+The mean colour inside the ball is kept so the linker can reject look-alikes (a hand, the wire).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from . import preprocess, refine
+
+#: SNR that counts as half-confident (score 0.5).
+SNR_HALF = 5.0
+
+
+@dataclass
+class Candidate:
+    """A detected blob: centre (px, full-resolution frame), feature peak, snr, score, BGR colour."""
+
+    x: float
+    y: float
+    peak: float
+    snr: float
+    score: float
+    colour: np.ndarray
+
+    @property
+    def xy(self) -> np.ndarray:
+        return np.array([self.x, self.y])
+
+
+def local_maxima(feat: np.ndarray, min_dist: int, threshold: float, max_n: int
+                 ) -> list[tuple[int, int, float]]:
+    """Up to ``max_n`` local maxima (x, y, value) above ``threshold``, strongest first."""
+    k = 2 * max(int(min_dist), 1) + 1
+    dil = cv2.dilate(feat, cv2.getStructuringElement(cv2.MORPH_RECT, (k, k)))
+    ys, xs = np.nonzero((feat >= dil) & (feat > threshold))
+    if len(xs) == 0:
+        return []
+    vals = feat[ys, xs]
+    order = np.argsort(-vals)[: max_n * 4]
+    out: list[tuple[int, int, float]] = []
+    for i in order:  # plateaus give several equal maxima: keep one per min_dist
+        x, y, v = int(xs[i]), int(ys[i]), float(vals[i])
+        if all((x - a) ** 2 + (y - b) ** 2 > min_dist ** 2 for a, b, _ in out):
+            out.append((x, y, v))
+        if len(out) >= max_n:
+            break
+    return out
+
+
+def robust_noise(feat: np.ndarray) -> tuple[float, float]:
+    """(median, robust sigma) of a feature image (subsampled for speed)."""
+    step = 4 if feat.size > 20000 else 2
+    sample = feat[::step, ::step].ravel()
+    med = float(np.median(sample))
+    mad = float(np.median(np.abs(sample - med)))
+    return med, max(1.4826 * mad, 1e-3)
+
+
+def ball_colour(img: np.ndarray, x: float, y: float, radius_px: float) -> np.ndarray:
+    """Mean BGR inside 0.6 radius of (x, y) (px)."""
+    r = max(1, int(0.6 * radius_px))
+    xi, yi = int(round(x)), int(round(y))
+    h, w = img.shape[:2]
+    patch = img[max(yi - r, 0):min(yi + r + 1, h), max(xi - r, 0):min(xi + r + 1, w)]
+    if patch.size == 0:
+        return np.zeros(3)
+    return patch.reshape(-1, img.shape[2] if img.ndim == 3 else 1).mean(axis=0)
+
+
+def score_of(snr: float) -> float:
+    return float(snr / (snr + SNR_HALF)) if snr > 0 else 0.0
+
+
+def locate_roi(frame: np.ndarray, centre: np.ndarray, half: int, spec: preprocess.FeatureSpec,
+               max_n: int = 2, noise: tuple[float, float] | None = None
+               ) -> tuple[list[Candidate], tuple[float, float]]:
+    """Candidates within a (2 ``half`` + 1)^2 px window around ``centre`` (px), and the
+    feature's (median, sigma) used for their snr.
+
+    ``spec`` says how to compute the feature (marker radius, bed colour, colour hint);
+    ``noise`` is a known (median, sigma) of the feature (else measured in the window). Large
+    markers are searched in an area-downsampled copy of the window (about 5 px radius).
+    """
+    radius_px = spec.radius_px
+    fac = preprocess.working_factor(radius_px)
+    h, w = frame.shape[:2]
+    cx, cy = int(round(centre[0])), int(round(centre[1]))
+    pad = int(np.ceil(2.5 * preprocess.sigmas(radius_px)[1]))  # filter support beyond the window
+    x0, x1 = max(cx - half - pad, 0), min(cx + half + pad + 1, w)
+    y0, y1 = max(cy - half - pad, 0), min(cy + half + pad + 1, h)
+    x1 -= (x1 - x0) % fac
+    y1 -= (y1 - y0) % fac
+    if x1 - x0 < 4 * fac or y1 - y0 < 4 * fac:
+        return [], noise or (0.0, 1.0)
+    roi = preprocess.downsample(frame[y0:y1, x0:x1], fac)
+    sp = spec.scaled(fac) if fac > 1 else spec
+    feat = preprocess.feature(roi, sp)
+    if noise is None:
+        noise = robust_noise(feat)
+    med, sig = noise
+    # Maxima only inside the search window proper (the pad is filter support).
+    ix0, iy0 = max((cx - half - x0) // fac, 0), max((cy - half - y0) // fac, 0)
+    ix1, iy1 = (cx + half + 1 - x0) // fac, (cy + half + 1 - y0) // fac
+    inner = feat[iy0:iy1, ix0:ix1]
+    if inner.size == 0:
+        return [], noise
+    out = []
+    for px, py, v in local_maxima(inner, max(2, int(sp.radius_px)), med + 3.0 * sig, max_n):
+        fx, fy, mass = refine.centroid(feat, px + ix0, py + iy0, sp.radius_px)
+        if mass <= 0:
+            continue
+        snr = (v - med) / sig
+        # Pixel centres of the downsampled image sit at fac * i + (fac - 1) / 2.
+        gx, gy = x0 + fac * fx + 0.5 * (fac - 1), y0 + fac * fy + 0.5 * (fac - 1)
+        out.append(Candidate(gx, gy, v, snr, score_of(snr), ball_colour(frame, gx, gy, radius_px)))
+    out.sort(key=lambda c: -c.score)
+    return out, noise
+
+
+def locate_global(frame: np.ndarray, spec: preprocess.FeatureSpec, max_n: int = 8
+                  ) -> list[Candidate]:
+    """The ``max_n`` strongest marker-sized blobs in the whole frame, refined at full resolution."""
+    radius_px = spec.radius_px
+    factor = max(1, int(radius_px / 2.5))  # coarse: ~2.5 px radius
+    small = preprocess.downsample(frame, factor)
+    r_small = radius_px / factor
+    feat = preprocess.feature(small, spec.scaled(factor))
+    med, sig = robust_noise(feat)
+    out = []
+    for px, py, v in local_maxima(feat, max(2, int(2 * r_small)), med + 4.0 * sig, max_n):
+        centre = np.array([(px + 0.5) * factor - 0.5, (py + 0.5) * factor - 0.5])
+        c = refine_at(frame, centre, spec, search=factor)
+        if c is not None:
+            c.snr = (v - med) / sig
+            c.score = score_of(c.snr)
+            out.append(c)
+    out.sort(key=lambda c: -c.score)
+    return out
+
+
+def refine_at(frame: np.ndarray, centre: np.ndarray, spec: preprocess.FeatureSpec,
+              search: int = 1) -> Candidate | None:
+    """Full-resolution refinement of a coarse position (px): the strongest maximum within
+    ``search`` px starts the centroid. Score fields are the caller's to set."""
+    found, _ = locate_roi(frame, centre, max(int(search), 1) + 1, spec, max_n=1,
+                          noise=(0.0, 1e-3))
+    return found[0] if found else None

@@ -1,0 +1,306 @@
+"""The offline tracking pipeline: video + calibration -> tracks, kinematics and reports.
+
+:func:`track_video` reads every frame in order with its real timestamp (:mod:`.video`), runs the
+online :class:`~.link.FrameTracker`, converts pixels to container metres (:mod:`.calibration`),
+fills short gaps (:func:`~.link.fill_gaps`), checks head/tail identity against the direction of
+travel and computes the kinematics (:mod:`.motion`). :func:`write_outputs` writes
+``tracks.csv``, ``summary.json``, ``overlay.mp4`` and ``tracks.png``.
+"""
+from __future__ import annotations
+
+import csv
+import json
+import logging
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from . import link, motion
+from .calibration import Calibration
+from .video import VideoReader, frame_gaps
+
+log = logging.getLogger(__name__)
+
+CSV_COLUMNS = ["t", "head_x", "head_y", "tail_x", "tail_y", "head_status", "tail_status"]
+
+
+@dataclass
+class TrackResult:
+    """Everything :func:`track_video` found; positions in m (container frame), times in s."""
+
+    video: str
+    times: np.ndarray
+    head: np.ndarray            # T x 2, NaN where lost
+    tail: np.ndarray
+    head_status: np.ndarray     # T, one of link.STATUSES
+    tail_status: np.ndarray
+    head_score: np.ndarray      # T, detection score in [0, 1] (0 unless detected)
+    tail_score: np.ndarray
+    head_px: np.ndarray         # T x 2 image positions (for overlays)
+    tail_px: np.ndarray
+    swaps: list = field(default_factory=list)
+    warnings: list = field(default_factory=list)
+    gaps: list = field(default_factory=list)
+    kinematics: dict = field(default_factory=dict)
+    calibration: Calibration | None = None
+    marker_height: float = 0.0
+
+    def summary(self) -> dict:
+        """JSON-ready summary: counts per status, identity swaps, dropped frames, kinematics."""
+        def counts(st):
+            return {s: int(np.sum(st == s)) for s in link.STATUSES}
+
+        dt = np.diff(self.times)
+        return {
+            "video": self.video,
+            "frames": int(len(self.times)),
+            "duration_s": float(self.times[-1] - self.times[0]) if len(self.times) else 0.0,
+            "median_frame_interval_s": float(np.median(dt)) if len(dt) else None,
+            "head": {"status_counts": counts(self.head_status),
+                     "mean_score": float(np.mean(self.head_score[self.head_status == "detected"]))
+                     if np.any(self.head_status == "detected") else None},
+            "tail": {"status_counts": counts(self.tail_status),
+                     "mean_score": float(np.mean(self.tail_score[self.tail_status == "detected"]))
+                     if np.any(self.tail_status == "detected") else None},
+            "identity_swaps": [{"t": s.t, "reason": s.reason} for s in self.swaps],
+            "dropped_frames": {"gaps": self.gaps,
+                               "missing_frames": int(sum(g["missing_frames"] for g in self.gaps))},
+            "warnings": list(self.warnings),
+            "calibration": {"source": self.calibration.source if self.calibration else None,
+                            "residual_rms_m": self.calibration.residual_rms if self.calibration else None,
+                            "marker_height_m": self.marker_height},
+            "kinematics": self.kinematics,
+        }
+
+
+def track_frames(frames, calib: Calibration, cfg=None, params: link.TrackerParams | None = None,
+                 progress=None):
+    """Run the online tracker over an iterable of :class:`~.video.Frame` (or (t, image) pairs).
+
+    Returns (times, observations per marker as lists of :class:`~.link.Observation`, tracker).
+    """
+    tracker = link.FrameTracker(calib, cfg, params)
+    times, obs = [], {n: [] for n in link.NAMES}
+    for fr in frames:
+        t, img = (fr.t, fr.image) if hasattr(fr, "image") else fr
+        res = tracker.update(img, t)
+        times.append(t)
+        for n in link.NAMES:
+            obs[n].append(res[n])
+        if progress is not None:
+            progress.update(1)
+    return np.array(times), obs, tracker
+
+
+def track_video(video_path: str | Path, calib: Calibration, cfg=None,
+                params: link.TrackerParams | None = None, progress: bool = False,
+                start_time: float | None = None) -> TrackResult:
+    """Track the head and tail markers through a video file; see the module docstring."""
+    from sandswim_core.config import default_config
+
+    cfg = cfg or default_config()
+    params = params or link.TrackerParams()
+    bar = None
+    with VideoReader(video_path) as reader:
+        if progress:
+            from tqdm import tqdm
+            bar = tqdm(total=reader.frame_count or None, desc="track", unit="frame")
+        try:
+            times, obs, tracker = track_frames(reader, calib, cfg, params, bar)
+        finally:
+            if bar is not None:
+                bar.close()
+        warnings = list(reader.warnings)
+    res = {}
+    for n in link.NAMES:
+        px = np.array([[o.x, o.y] for o in obs[n]], float).reshape(-1, 2)
+        st = np.array([o.status for o in obs[n]], dtype=object)
+        score = np.array([o.score for o in obs[n]], float)
+        world = np.full_like(px, np.nan)
+        ok = np.all(np.isfinite(px), axis=1)
+        if ok.any():
+            world[ok] = calib.image_to_world(px[ok])
+        world, st = link.fill_gaps(times, world, st, params.max_gap_s, params.max_predict_s)
+        res[n] = (world, st, score, px)
+    swaps = list(tracker.swaps)
+    head, tail = res["head"], res["tail"]
+    # Direction of travel over the whole run: the body moves towards the head.
+    both = (head[1] == link.DETECTED) & (tail[1] == link.DETECTED)
+    if both.sum() >= 2:
+        body = 0.5 * (head[0][both] + tail[0][both])
+        net = body[-1] - body[0]
+        ht = (head[0][both] - tail[0][both]).mean(axis=0)
+        if np.hypot(*net) > 0.02 and np.dot(net, ht) < 0:
+            head, tail = tail, head
+            swaps.append(link.SwapEvent(float(times[0]), "the body moved towards the marker "
+                                        "labelled tail: head/tail swapped for the whole run"))
+    ok_h = np.isin(head[1], (link.DETECTED, link.INTERPOLATED))
+    ok_t = np.isin(tail[1], (link.DETECTED, link.INTERPOLATED))
+    kin = motion.analyse(times, head[0], tail[0], ok_h, ok_t, cfg, start_time=start_time)
+    lost = {n: int(np.sum(r[1] == link.LOST)) for n, r in (("head", head), ("tail", tail))}
+    for n, k in lost.items():
+        if k:
+            log.info("%s marker lost in %d of %d frames", n, k, len(times))
+    return TrackResult(str(video_path), times, head[0], tail[0], head[1], tail[1], head[2],
+                       tail[2], head[3], tail[3], swaps, warnings, frame_gaps(times), kin, calib,
+                       calib.marker_height)
+
+
+# --------------------------------------------------------------------------------------------
+# Outputs
+# --------------------------------------------------------------------------------------------
+def write_csv(result: TrackResult, path: str | Path) -> Path:
+    """``t,head_x,head_y,tail_x,tail_y,head_status,tail_status`` (s, m); lost -> empty x, y."""
+    path = Path(path)
+
+    def fmt(v):
+        return "" if not math.isfinite(v) else f"{v:.6f}"
+
+    with path.open("w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(CSV_COLUMNS)
+        for k, t in enumerate(result.times):
+            w.writerow([f"{t:.6f}", fmt(result.head[k, 0]), fmt(result.head[k, 1]),
+                        fmt(result.tail[k, 0]), fmt(result.tail[k, 1]),
+                        result.head_status[k], result.tail_status[k]])
+    return path
+
+
+def write_summary(result: TrackResult, path: str | Path) -> Path:
+    path = Path(path)
+    path.write_text(json.dumps(result.summary(), indent=2, default=_json_default) + "\n")
+    return path
+
+
+def _json_default(o):
+    if isinstance(o, (np.floating, np.integer)):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    raise TypeError(type(o).__name__)
+
+
+STATUS_COLOURS = {link.DETECTED: (0, 200, 0), link.PREDICTED: (0, 200, 255),
+                  link.INTERPOLATED: (255, 160, 0), link.LOST: (0, 0, 255)}
+
+
+def write_overlay(result: TrackResult, path: str | Path, trail_s: float = 1.0,
+                  progress: bool = False) -> Path:
+    """Re-read the video and draw each marker (circle coloured by status), label and trail."""
+    import cv2
+
+    path = Path(path)
+    calib = result.calibration
+    index = {round(float(t), 6): k for k, t in enumerate(result.times)}
+    px = {}
+    for name, xy in (("head", result.head), ("tail", result.tail)):
+        p = np.full_like(xy, np.nan)
+        ok = np.all(np.isfinite(xy), axis=1)
+        if ok.any():
+            p[ok] = calib.world_to_image(xy[ok])
+        px[name] = p
+    status = {"head": result.head_status, "tail": result.tail_status}
+    r = int(round(calib.marker_radius_px() * 1.6)) + 2
+    writer = None
+    bar = None
+    with VideoReader(result.video) as reader:
+        fps = reader.nominal_fps or 30.0
+        if progress:
+            from tqdm import tqdm
+            bar = tqdm(total=len(result.times), desc="overlay", unit="frame")
+        for fr in reader:
+            k = index.get(round(fr.t, 6))
+            if k is None:
+                continue
+            img = fr.image
+            if writer is None:
+                writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), fps,
+                                         (img.shape[1], img.shape[0]))
+            lo = np.searchsorted(result.times, result.times[k] - trail_s)
+            for name in ("head", "tail"):
+                trail = px[name][lo:k + 1]
+                trail = trail[np.all(np.isfinite(trail), axis=1)]
+                if len(trail) > 1:
+                    cv2.polylines(img, [np.round(trail).astype(np.int32).reshape(-1, 1, 2)], False,
+                                  (255, 255, 255), 1, cv2.LINE_AA)
+                st = status[name][k]
+                colour = STATUS_COLOURS[st]
+                p = px[name][k]
+                if np.all(np.isfinite(p)):
+                    c = (int(round(p[0])), int(round(p[1])))
+                    cv2.circle(img, c, r, colour, 2, cv2.LINE_AA)
+                    cv2.putText(img, f"{name} {st}", (c[0] + r + 3, c[1] - r), cv2.FONT_HERSHEY_SIMPLEX,
+                                0.45, colour, 1, cv2.LINE_AA)
+            cv2.putText(img, f"t = {fr.t:.3f} s", (10, 22), cv2.FONT_HERSHEY_SIMPLEX, 0.6,
+                        (255, 255, 255), 2, cv2.LINE_AA)
+            y = 44
+            for name in ("head", "tail"):
+                st = status[name][k]
+                cv2.putText(img, f"{name}: {st}", (10, y), cv2.FONT_HERSHEY_SIMPLEX, 0.5,
+                            STATUS_COLOURS[st], 1, cv2.LINE_AA)
+                y += 20
+            writer.write(img)
+            if bar is not None:
+                bar.update(1)
+    if bar is not None:
+        bar.close()
+    if writer is not None:
+        writer.release()
+    return path
+
+
+def write_plot(result: TrackResult, path: str | Path) -> Path:
+    """PNG: the two tracks in the container plane, and x/y against time with status marks."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    path = Path(path)
+    fig, axes = plt.subplots(3, 1, figsize=(9, 9), constrained_layout=True)
+    ax = axes[0]
+    for name, xy, c in (("head", result.head, "tab:red"), ("tail", result.tail, "tab:blue")):
+        ax.plot(xy[:, 0], xy[:, 1], "-", color=c, lw=1, label=name)
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.legend(loc="upper right")
+    kin = result.kinematics
+    if kin.get("eta") is not None:
+        ax.set_title(f"speed {kin['speed'] * 1000:.1f} ± {kin['speed_err'] * 1000:.1f} mm/s, "
+                     f"eta {kin['eta']:.3f} ± {kin['eta_err']:.3f} "
+                     f"(lambda {kin['wavelength']:.3f} m from the configuration)")
+    for ax, d, lab in ((axes[1], 0, "x (m)"), (axes[2], 1, "y (m)")):
+        for name, xy, st, c in (("head", result.head, result.head_status, "tab:red"),
+                                ("tail", result.tail, result.tail_status, "tab:blue")):
+            ax.plot(result.times, xy[:, d], "-", color=c, lw=1, label=name)
+            for s, m in ((link.INTERPOLATED, "o"), (link.PREDICTED, "x")):
+                sel = st == s
+                if sel.any():
+                    ax.plot(result.times[sel], xy[sel, d], m, color=c, ms=3, label=f"{name} {s}")
+            lost = st == link.LOST
+            if lost.any():
+                ax.plot(result.times[lost], np.full(lost.sum(), np.nanmin(xy[:, d]) if
+                        np.isfinite(xy[:, d]).any() else 0.0), "|", color=c, ms=6,
+                        label=f"{name} lost")
+        ax.set_xlabel("t (s)")
+        ax.set_ylabel(lab)
+    axes[1].legend(loc="upper right", fontsize=7, ncol=3)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def write_outputs(result: TrackResult, out_dir: str | Path, overlay: bool = True,
+                  progress: bool = False) -> dict[str, Path]:
+    """Write tracks.csv, summary.json, tracks.png and (unless ``overlay`` is False) overlay.mp4."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = {"csv": write_csv(result, out / "tracks.csv"),
+             "summary": write_summary(result, out / "summary.json"),
+             "plot": write_plot(result, out / "tracks.png")}
+    if overlay:
+        paths["overlay"] = write_overlay(result, out / "overlay.mp4", progress=progress)
+    return paths
