@@ -91,12 +91,13 @@ def _points(reader: BagReader, topic: str, t0_ns: int):
     return (np.asarray(stamps, dtype=np.int64) - t0_ns) / 1e9, np.asarray(xyz, float).reshape(-1, 3)
 
 
-def load_run(path: str | os.PathLike) -> RunData:
+def load_run(path: str | os.PathLike, require_tracking: bool = True) -> RunData:
     """Load a run's config, commands, tracking, joint states and image index from a bag.
 
     Requires ``/sandswim/run_config``, ``/joint_commands`` and either ``/tracking/head`` +
     ``/tracking/tail`` or camera images; raises :class:`BagTopicError` (a UserError) naming what
-    is missing otherwise.
+    is missing otherwise. ``require_tracking=False`` accepts bags without either (e.g. a
+    controller/bridge recording); ``head``/``tail`` are then None.
     """
     from sandswim_core.config import parse_yaml
 
@@ -106,7 +107,7 @@ def load_run(path: str | os.PathLike) -> RunData:
         has_tracking = all(topics.get(t, ("", 0))[1] > 0 for t in (T.TRACKING_HEAD, T.TRACKING_TAIL))
         image_topic = next((t for t in (T.CAMERA_IMAGE, T.CAMERA_COMPRESSED)
                             if topics.get(t, ("", 0))[1] > 0), None)
-        if not has_tracking and image_topic is None:
+        if require_tracking and not has_tracking and image_topic is None:
             missing.append(f"{T.TRACKING_HEAD} + {T.TRACKING_TAIL} or {T.CAMERA_IMAGE}")
         if missing:
             raise BagTopicError(f"{reader.path}: not a run recording, missing {'; '.join(missing)} "

@@ -1,0 +1,77 @@
+"""Recorded-bag regression tests: golden bags replayed through the component cores.
+
+The golden bags (tests/data/, made by tests/data/make_golden.py, see docs/golden_bags.md) are live
+recordings of the real nodes. Replaying the recorded inputs through today's code must reproduce
+the recorded outputs:
+
+* controller: Eq. 3 with the ramp, from the run config in the bag, at the recorded frame stamps
+  -> the recorded /joint_commands, to 1e-12 rad (deterministic code; only float rounding allowed);
+* servo bridge: calibration of the recorded config applied to the recorded commands -> every
+  recorded /servo_frames pulse vector exactly (integer us), in command order (>= 80 % of the
+  commands sent: the bridge heartbeat is not synchronised with the controller); /joint_states =
+  the angles those pulses stand for, to 1e-12 rad.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from sandswim_ros.bag import BagReader, load_run
+
+DATA = Path(__file__).resolve().parents[1] / "data"
+CONTROLLER_BRIDGE = DATA / "golden_controller_bridge.mcap"
+
+
+@pytest.fixture(scope="module")
+def run():
+    return load_run(CONTROLLER_BRIDGE, require_tracking=False)
+
+
+def test_golden_bags_are_small_and_complete():
+    for path in DATA.glob("*.mcap"):
+        assert path.stat().st_size < 200_000, path
+        reader = BagReader(path)  # complete: summary and index present
+        assert reader.message_count > 0 and reader.profile == "ros2"
+
+
+def test_controller_replay_matches_recorded_commands(run):
+    from controller.safety import joint_limits
+    from controller.wave import WaveGenerator
+
+    w = run.config.wave
+    gen = WaveGenerator(w.motors, w.periods, w.frequency, w.amplitude, w.ramp_cycles,
+                        limits=joint_limits(run.config.servo))
+    gen.start(0.0)
+    # frames are exactly 20 ms apart in the recording, starting at the wave's t = 0
+    np.testing.assert_array_equal(np.diff(np.round(run.commands_t * 1e9)), 20_000_000)
+    replayed = np.array([gen.angles(t) for t in run.commands_t])
+    assert run.commands.shape == (150, 6)
+    np.testing.assert_allclose(replayed, run.commands, rtol=0, atol=1e-12)
+    assert np.abs(run.commands[:10]).max() < 0.5 * w.amplitude  # the ramp is in the recording
+
+
+def test_bridge_replay_matches_recorded_frames(run):
+    from servo_bridge.calibration import ServoCalibration
+
+    cal = ServoCalibration.from_config(run.config)
+    expected = np.array([cal.pulses(c).pulses_us for c in run.commands])
+    frames = run.servo_frames.astype(np.int64)
+    assert len(frames) >= len(expected)
+    # each sent frame is the pulses of a recorded command, in command order (a frame repeats
+    # the latest command until the next one arrives). The bridge's 20 ms heartbeat is not
+    # synchronised with the controller, so a command superseded within one period is never sent:
+    # tolerance, at least 80 % of the commands went out, and the last one did.
+    index = []
+    k = 0
+    for frame in frames:
+        while k < len(expected) and not np.array_equal(frame, expected[k]):
+            k += 1
+        assert k < len(expected), f"frame {frame} is not the pulses of any later command"
+        index.append(k)
+    assert len(set(index)) >= 0.8 * len(expected), len(set(index))
+    assert index[-1] == len(expected) - 1
+    # /joint_states report the angles the pulses stand for
+    np.testing.assert_allclose(run.joint_states, [cal.angles(f) for f in frames], rtol=0,
+                               atol=1e-12)
