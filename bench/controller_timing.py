@@ -42,6 +42,8 @@ def main() -> int:
     ap.add_argument("--duration", type=float, default=60.0, help="seconds to measure (default 60)")
     ap.add_argument("--no-load", action="store_true", help="do not load the other core")
     ap.add_argument("--json", action="store_true", help="print one JSON object")
+    ap.add_argument("--realtime-priority", type=int, default=0,
+                    help="SCHED_FIFO priority for the controller's frame thread (0 = normal)")
     args = ap.parse_args()
 
     env = dict(os.environ, **apply_isolated_env(domain_id=90 + os.getpid() % 10))
@@ -61,11 +63,22 @@ def main() -> int:
         stamp_ns.append(msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec)
 
     node.create_subscription(JointState, JOINT_COMMANDS, on_msg, qos_for(JOINT_COMMANDS))
+    controller_view = {}
+
+    def on_diag(msg):
+        for st in msg.status:
+            if st.name == "sandswim: controller":
+                controller_view.update({kv.key: kv.value for kv in st.values if kv.key.startswith("lateness")})
+
+    from diagnostic_msgs.msg import DiagnosticArray
+    from sandswim_ros.topics import DIAGNOSTICS
+    node.create_subscription(DiagnosticArray, DIAGNOSTICS, on_diag, qos_for(DIAGNOSTICS))
     exe = SingleThreadedExecutor()
     exe.add_node(node)
     frames = int(args.duration / 0.02) + 50
     ctl = subprocess.Popen([str(Path(sys.executable).with_name("sandswim")), "controller",
-                            "--wait-for-subscribers", "1", "--frames", str(frames)],
+                            "--wait-for-subscribers", "1", "--frames", str(frames),
+                            "--realtime-priority", str(args.realtime_priority)],
                            env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     load = None
     if not args.no_load:
@@ -91,10 +104,12 @@ def main() -> int:
         "messages": int(len(recv)),
         "duration_s": float((recv[-1] - recv[0]) / 1e9),
         "other_core_loaded": not args.no_load,
+        "realtime_priority": args.realtime_priority,
         "stamp_spacing_exact": bool(np.all(np.diff(stamps) == 20_000_000)),
         "period_ms": percentiles(period_ms),
         "period_error_ms": percentiles(np.abs(period_ms - 20.0)),
         "stamp_to_receive_latency_ms": percentiles((recv - stamps) / 1e6),
+        "controller_wakeup_lateness_ms_last_20s": {k: float(v) for k, v in controller_view.items()},
     }
     if args.json:
         print(json.dumps(result, indent=2))
@@ -105,6 +120,7 @@ def main() -> int:
             v = result[key]
             print(f"  {key:30s} p50 {v['p50']:7.3f}  p99 {v['p99']:7.3f}  max {v['max']:7.3f}")
         print(f"  stamps exactly 20 ms apart: {result['stamp_spacing_exact']}")
+        print(f"  controller's own wake-up lateness (last 20 s): {result['controller_wakeup_lateness_ms_last_20s']}")
     return 0
 
 

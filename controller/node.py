@@ -14,6 +14,7 @@ the reason. Services (``std_srvs/Trigger``): ``~/start``, ``~/pause``, ``~/resum
 from __future__ import annotations
 
 import math
+from collections import deque
 import os
 import threading
 import time
@@ -64,6 +65,8 @@ class ControllerNode(Node):
         self.frames_published = 0
         self.frames_missed = 0
         self.done = threading.Event()  # set after max_frames
+        #: Wake-up lateness of the frame thread (ns) over the last ~20 s: reported in /diagnostics.
+        self.lateness_ns: deque[int] = deque(maxlen=1000)
         self._lock = threading.Lock()  # generator state: frame thread vs. executor callbacks
         self.add_on_set_parameters_callback(self._on_params)
         for name, fn in (("start", self._srv_start), ("pause", self._srv_pause),
@@ -113,8 +116,9 @@ class ControllerNode(Node):
                 time.sleep((remaining - SPIN_NS) / 1e9)
             while time.monotonic_ns() < deadline:  # the last fraction of a ms: no oversleep
                 pass
-            due = (time.monotonic_ns() - mono0) // FRAME_PERIOD_NS
-            if self._publish_due(due):
+            woke = time.monotonic_ns()
+            self.lateness_ns.append(woke - deadline)
+            if self._publish_due((woke - mono0) // FRAME_PERIOD_NS):
                 return
 
     def _begin(self, now_ns: int) -> None:
@@ -223,6 +227,13 @@ class ControllerNode(Node):
 
     def _publish_diagnostics(self) -> None:
         level = WARN if self.frames_missed else OK
+        timing = {}
+        if self.lateness_ns:
+            late = sorted(self.lateness_ns)
+            timing = {"lateness_p50_ms": f"{late[len(late) // 2] / 1e6:.3f}",
+                      "lateness_p99_ms": f"{late[int(0.99 * (len(late) - 1))] / 1e6:.3f}",
+                      "lateness_max_ms": f"{late[-1] / 1e6:.3f}"}
         self.diag.update(level, f"wave {self.gen.state.value}",
                          frequency_hz=self.gen.frequency, amplitude_rad=self.gen.amplitude,
-                         frames_published=self.frames_published, frames_missed=self.frames_missed)
+                         frames_published=self.frames_published, frames_missed=self.frames_missed,
+                         **timing)
