@@ -218,7 +218,7 @@ class BagReader:
     def _iter(self, topics, start_ns=None, end_ns=None):
         try:
             yield from self._reader.iter_messages(
-                topics=topics, start_time=start_ns, end_time=end_ns, log_time_order=True)
+                topics=topics, starting_at=start_ns, ending_before=end_ns, log_time_order=True)
         except self._errors as exc:
             raise BagFormatError(f"{self.path}: damaged MCAP data ({type(exc).__name__}: {exc}); "
                                  f"try `sandswim bag repair {self.path}`") from None

@@ -58,11 +58,18 @@ def test_bridge_replay_matches_recorded_frames(run):
     cal = ServoCalibration.from_config(run.config)
     expected = np.array([cal.pulses(c).pulses_us for c in run.commands])
     frames = run.servo_frames.astype(np.int64)
-    assert len(frames) >= len(expected)
-    # each sent frame is the pulses of a recorded command, in command order (a frame repeats
-    # the latest command until the next one arrives). The bridge's 20 ms heartbeat is not
-    # synchronised with the controller, so a command superseded within one period is never sent:
-    # tolerance, at least 80 % of the commands went out, and the last one did.
+    _check_frames_follow_commands(frames, expected)
+    # /joint_states report the angles the pulses stand for
+    np.testing.assert_allclose(run.joint_states, [cal.angles(f) for f in frames], rtol=0,
+                               atol=1e-12)
+
+
+def _check_frames_follow_commands(frames: np.ndarray, expected: np.ndarray) -> None:
+    """Each sent frame is the pulses of a command, in command order (a frame repeats the
+    latest command until the next one arrives). The bridge's 20 ms heartbeat is not
+    synchronised with the controller, so a command superseded within one period is never sent:
+    tolerance, at least 80 % of the commands went out, and the last one did."""
+    assert len(frames) >= 0.8 * len(expected)
     index = []
     k = 0
     for frame in frames:
@@ -72,6 +79,68 @@ def test_bridge_replay_matches_recorded_frames(run):
         index.append(k)
     assert len(set(index)) >= 0.8 * len(expected), len(set(index))
     assert index[-1] == len(expected) - 1
-    # /joint_states report the angles the pulses stand for
-    np.testing.assert_allclose(run.joint_states, [cal.angles(f) for f in frames], rtol=0,
-                               atol=1e-12)
+
+
+@pytest.mark.ros
+def test_live_bridge_replay_matches_recorded_frames(run, ros_context):
+    """`play` the recorded commands into a live bridge node (MCU emulator on a pty): the frames
+    it sends are the recorded config's pulses of the recorded commands, in order."""
+    import threading
+    import time
+
+    from rclpy.executors import MultiThreadedExecutor
+    from rclpy.node import Node
+    from std_msgs.msg import UInt16MultiArray
+
+    from sandswim_ros import topics as T
+    from sandswim_ros.bag.play import Player
+    from servo_bridge.calibration import ServoCalibration
+    from servo_bridge.emulator import McuEmulator
+    from servo_bridge.node import ServoBridgeNode
+
+    cal = ServoCalibration.from_config(run.config)
+    expected = np.array([cal.pulses(c).pulses_us for c in run.commands])
+    emu = McuEmulator(None, run.config)
+    emu.start()
+    got: list[np.ndarray] = []
+    collector = Node("frames_collector", context=ros_context)
+    collector.create_subscription(UInt16MultiArray, T.SERVO_FRAMES,
+                                  lambda m: got.append(np.array(m.data, dtype=np.int64)),
+                                  T.qos_for(T.SERVO_FRAMES))
+    bridge = ServoBridgeNode(run.config, port=emu.path, context=ros_context)
+    player_node = Node("golden_player", context=ros_context)
+    reader = BagReader(CONTROLLER_BRIDGE)
+    executor = MultiThreadedExecutor(num_threads=2, context=ros_context)
+    executor.add_node(collector)
+    executor.add_node(bridge)
+    spinning = threading.Event()
+    spinning.set()
+
+    def spin():
+        while spinning.is_set():
+            executor.spin_once(timeout_sec=0.02)
+
+    thread = threading.Thread(target=spin, daemon=True)
+    thread.start()
+    try:
+        player = Player(player_node, reader, [T.JOINT_COMMANDS])
+        assert player.wait_for_subscribers(20)
+        deadline = time.monotonic() + 20
+        while collector.count_publishers(T.SERVO_FRAMES) < 1 and time.monotonic() < deadline:
+            time.sleep(0.02)
+        time.sleep(0.3)  # let the collector's subscription match the bridge's publisher
+        n_before = len(got)
+        stats = player.play()
+        player.wait_for_acks()
+        time.sleep(0.2)
+        frames = np.array(got[n_before:])
+    finally:
+        spinning.clear()
+        thread.join(timeout=5)
+        bridge.heartbeat.stop()
+        for node in (collector, bridge, player_node):
+            node.destroy_node()
+        emu.close()
+        reader.close()
+    assert stats.messages == len(run.commands)
+    _check_frames_follow_commands(frames, expected)
