@@ -76,7 +76,8 @@ class ServoCalibration:
         if a.size != self.n:
             raise UserError(f"{a.size} joint angles given; the calibration has {self.n} servos")
         finite = np.isfinite(a)
-        raw = self._zero + self._gain * np.where(finite, a, 0.0)
+        with np.errstate(over="ignore", invalid="ignore"):   # huge finite angles -> +-inf: clamped
+            raw = self._zero + self._gain * np.where(finite, a, 0.0)
         fallback = (self.neutral_us if previous_us is None
                     else np.clip(np.asarray(previous_us, dtype=np.int64), self.min_us, self.max_us))
         pulses = np.clip(np.rint(raw), self.min_us, self.max_us).astype(np.int64)

@@ -72,6 +72,11 @@ class McuCore:
         #: Set to a list to record every accepted FRAME as (seq, pulses_us, limp, t_ns).
         self.frame_log: list | None = None
 
+    @property
+    def latest_frame(self) -> P.FrameMsg | None:
+        """The newest accepted FRAME (None before the first one)."""
+        return self._latest
+
     # -- receiving -------------------------------------------------------------------------
     def receive(self, data: bytes, t_ns: int) -> bytes:
         """Process bytes from the host; return the bytes to send back (STATUS replies)."""

@@ -1,0 +1,156 @@
+"""ROS 2 adapter around :class:`servo_bridge.bridge.ServoBridge`: /joint_commands -> serial.
+
+Subscribes ``/joint_commands`` (``sensor_msgs/JointState``, joint_1..joint_N, rad). A heartbeat
+thread sends one FRAME every 20 ms (wall clock: the servos and the MCU live in real time),
+repeating the last command, and publishes what it sent: ``/servo_frames`` (pulse widths, us) and
+``/joint_states`` (the angles those pulses stand for, so clamping is visible). Nothing is
+published for a period in which no pulses went out (LIMP, link down).
+
+``/diagnostics`` (name ``sandswim: servo_bridge``), once a second and at once on a change:
+ERROR when the serial port is gone or the MCU has not answered for ``reply_timeout_s``; WARN for
+clamped joints (with the joint and the requested angle), stale commands (host fail-safe active)
+or a tripped MCU watchdog; OK otherwise. Values: link, frames_per_s, crc_errors,
+last_reply_age_s, and the MCU counters.
+
+Parameters (read at start): ``port`` (device or symlink), ``baud``, ``failsafe``
+(hold|neutral|limp, host side, after ``stale_after_s`` s without a command), ``watchdog_ms`` and
+``mcu_failsafe`` (sent to the MCU), ``reply_timeout_s``, ``reconnect_s``.
+"""
+from __future__ import annotations
+
+import threading
+import time
+
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+from std_msgs.msg import UInt16MultiArray
+
+from sandswim_core.config import RunConfig
+from sandswim_ros.msgconv import joint_positions, joint_state, uint16_array
+from sandswim_ros.node_util import ERROR, OK, WARN, Diagnostics, declare_ranged
+from sandswim_ros.topics import JOINT_COMMANDS, JOINT_STATES, SERVO_FRAMES, joint_names, qos_for
+from servo_bridge.bridge import Heartbeat, ServoBridge, TickResult
+from servo_bridge.calibration import ServoCalibration
+from servo_bridge.cd4017 import layout_from_config
+from servo_bridge.link import SerialLink
+from servo_bridge.protocol import Failsafe, Watchdog
+
+DIAG_NAME = "sandswim: servo_bridge"
+#: How long a clamp keeps the diagnostics at WARN after it happened (s).
+CLAMP_WARN_S = 1.0
+
+
+class ServoBridgeNode(Node):
+    def __init__(self, cfg: RunConfig, port: str = "/dev/ttyUSB0", baud: int = 115200,
+                 failsafe: str = "hold", stale_after_s: float = 0.1, watchdog_ms: int = 100,
+                 mcu_failsafe: str = "neutral", reply_timeout_s: float = 0.5,
+                 reconnect_s: float = 0.5, **kwargs):
+        super().__init__("servo_bridge", **kwargs)
+        p = {
+            "port": self.declare_parameter("port", port).value,
+            "baud": declare_ranged(self, "baud", int(baud), 1200, 4_000_000, "serial baud rate").value,
+            "failsafe": self.declare_parameter("failsafe", failsafe).value,
+            "stale_after_s": declare_ranged(self, "stale_after_s", float(stale_after_s), 0.02, 60.0,
+                                            "host fail-safe after this long without a command (s)").value,
+            "watchdog_ms": declare_ranged(self, "watchdog_ms", int(watchdog_ms), 20, 60000,
+                                          "MCU fail-safe after this long without a frame (ms)").value,
+            "mcu_failsafe": self.declare_parameter("mcu_failsafe", mcu_failsafe).value,
+            "reply_timeout_s": declare_ranged(self, "reply_timeout_s", float(reply_timeout_s), 0.02,
+                                              60.0, "link ERROR when the MCU is silent this long (s)").value,
+            "reconnect_s": declare_ranged(self, "reconnect_s", float(reconnect_s), 0.01, 60.0,
+                                          "retry interval while the port is gone (s)").value,
+        }
+        for key in ("failsafe", "mcu_failsafe"):
+            Failsafe.parse(p[key])          # ValueError naming the allowed values
+        self.params = p
+        self.cal = ServoCalibration.from_config(cfg)
+        self.names = joint_names(self.cal.n)
+        self.link = SerialLink(p["port"], p["baud"], p["reconnect_s"], on_change=self._on_link)
+        self.bridge = ServoBridge(self.cal, layout_from_config(cfg), self.link,
+                                  failsafe=p["failsafe"], stale_after_s=p["stale_after_s"],
+                                  watchdog_ms=p["watchdog_ms"], mcu_failsafe=p["mcu_failsafe"],
+                                  reply_timeout_s=p["reply_timeout_s"])
+        self.pub_frames = self.create_publisher(UInt16MultiArray, SERVO_FRAMES, qos_for(SERVO_FRAMES))
+        self.pub_states = self.create_publisher(JointState, JOINT_STATES, qos_for(JOINT_STATES))
+        self.create_subscription(JointState, JOINT_COMMANDS, self._on_command, qos_for(JOINT_COMMANDS))
+        self.diag = Diagnostics(self, DIAG_NAME, hardware_id=p["port"])
+        self._diag_lock = threading.Lock()
+        self._last_clamps: tuple = ()
+        self._last_clamp_ns = 0
+        self._bad_commands = 0
+        self._last_level: int | None = None
+        self.last_diag: tuple[int, str, dict] | None = None
+        self.create_timer(1.0, self.publish_diagnostics)
+        self.heartbeat = Heartbeat(self.bridge, on_tick=self._on_tick).start()
+
+    # -- ROS callbacks ---------------------------------------------------------------------
+    def _on_command(self, msg: JointState) -> None:
+        try:
+            angles = (joint_positions(msg, self.names) if msg.name
+                      else joint_positions(msg))
+            res = self.bridge.command(angles)
+        except Exception as exc:  # wrong joints or count: reported, never sent
+            self._bad_commands += 1
+            self.get_logger().warning(f"ignored /joint_commands message: {exc}",
+                                      throttle_duration_sec=1.0)
+            return
+        if res.clamped:
+            new = tuple((c.joint, c.reason) for c in res.clamped) != \
+                tuple((c.joint, c.reason) for c in self._last_clamps)
+            self._last_clamps = res.clamped
+            self._last_clamp_ns = time.monotonic_ns()
+            if new:
+                self.publish_diagnostics()
+
+    def _on_tick(self, res: TickResult) -> None:
+        if not res.sent or res.pulses_us is None:
+            return
+        now = self.get_clock().now().nanoseconds
+        self.pub_frames.publish(uint16_array(res.pulses_us))
+        self.pub_states.publish(joint_state(self.names, res.angles_rad, now))
+        level = self._level_now()[0]
+        if level != self._last_level:
+            self.publish_diagnostics()
+
+    def _on_link(self, up: bool, detail: str) -> None:
+        self.publish_diagnostics()
+
+    # -- diagnostics -----------------------------------------------------------------------
+    def _level_now(self) -> tuple[int, str, dict]:
+        st = self.bridge.stats()
+        values = st.as_values()
+        problems: list[tuple[int, str]] = []
+        if not st.port_open:
+            problems.append((ERROR, f"serial link down ({self.params['port']}): "
+                                    f"{st.last_error or 'not opened yet'}"))
+        elif not st.link_up:
+            age = "never" if st.last_reply_age_s is None else f"for {st.last_reply_age_s:.2f} s"
+            problems.append((ERROR, f"MCU not answering ({age})"))
+        if st.stale:
+            problems.append((WARN, f"no joint command for over {self.params['stale_after_s']} s: "
+                                   f"fail-safe {st.mode}"))
+        if st.mcu is not None and st.mcu.watchdog == Watchdog.TRIPPED and st.link_up:
+            problems.append((WARN, f"MCU watchdog tripped: fail-safe {st.mcu.failsafe.name.lower()}"))
+        if self._last_clamps and time.monotonic_ns() - self._last_clamp_ns < CLAMP_WARN_S * 1e9:
+            problems.append((WARN, "clamped: " + "; ".join(c.describe() for c in self._last_clamps)))
+            for c in self._last_clamps:
+                values[f"clamped_joint_{c.joint}_requested_rad"] = f"{c.requested_rad:.6g}"
+        if self._bad_commands:
+            values["ignored_commands"] = self._bad_commands
+        values["heartbeat_overruns"] = self.heartbeat.overruns if hasattr(self, "heartbeat") else 0
+        if not problems:
+            return OK, f"link up, {st.frames_per_s:.0f} frames/s", values
+        level = max(lvl for lvl, _ in problems)
+        return level, "; ".join(m for _, m in sorted(problems, key=lambda x: -x[0])), values
+
+    def publish_diagnostics(self) -> None:
+        with self._diag_lock:
+            level, message, values = self._level_now()
+            self._last_level = level
+            self.last_diag = (level, message, values)
+            self.diag.update(level, message, **values)
+
+    def destroy_node(self):
+        self.heartbeat.stop()
+        self.link.close()
+        return super().destroy_node()
