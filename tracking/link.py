@@ -36,8 +36,19 @@ class TrackerParams:
     min_score: float = 0.55          # snr >= ~6
     max_predict_s: float = 0.10      # online prediction horizon before a marker is lost
     max_gap_s: float = 0.25          # offline: longest gap that is interpolated
+    #: Both horizons are also capped to this fraction of a wave cycle: a marker swings
+    #: sinusoidally, and a cubic across 0.15 cycle stays within ~0.2 mm of it.
+    max_gap_cycles: float = 0.15
+
+    def horizons(self, frequency: float | None) -> tuple[float, float]:
+        """(prediction, interpolation) horizons in s for a wave of ``frequency`` Hz."""
+        if not frequency:
+            return self.max_predict_s, self.max_gap_s
+        cap = self.max_gap_cycles / frequency
+        return min(self.max_predict_s, cap), min(self.max_gap_s, cap)
     max_speed: float = 1.5           # fastest credible marker speed (sets search windows)
     colour_tol: float = 70.0         # max BGR distance from the learned marker colour
+    area_range: tuple[float, float] = (0.7, 1.4)  # accepted blob size / learned size
     learn_frames: int = 15           # detections used to learn each marker's colour
     global_every: int = 2            # frames between whole-frame searches while a marker is lost
 
@@ -49,6 +60,7 @@ class MarkerState:
     vel: np.ndarray = field(default_factory=lambda: np.zeros(2))  # px/s
     t_last: float = -math.inf        # time of the last detection (s)
     colour: np.ndarray | None = None  # learned BGR appearance
+    area: float | None = None        # learned blob size (see locate.Candidate.area)
     n_det: int = 0
     noise: tuple[float, float] | None = None
     noise_age: int = 0
@@ -81,6 +93,8 @@ class FrameTracker:
     def __init__(self, calib: Calibration, cfg=None, params: TrackerParams | None = None):
         self.calib = calib
         self.params = params or TrackerParams()
+        self.max_predict, self.max_gap = self.params.horizons(
+            cfg.wave.frequency if cfg is not None else None)
         self.radius = calib.marker_radius_px()
         heading = float(cfg.robot.start.heading) if cfg is not None else 0.0
         self.travel = np.array([math.cos(heading), math.sin(heading)])   # world unit vector
@@ -121,7 +135,12 @@ class FrameTracker:
         if c.score < self.params.min_score:
             return False
         if st.colour is not None and st.n_det >= 3:
-            return float(np.linalg.norm(c.colour - st.colour)) <= self.params.colour_tol
+            if float(np.linalg.norm(c.colour - st.colour)) > self.params.colour_tol:
+                return False
+        if st.area is not None and st.n_det >= 3:
+            lo, hi = self.params.area_range
+            if not lo * st.area <= c.area <= hi * st.area:
+                return False  # partly hidden (hand, wire) or merged with something: not trusted
         return True
 
     # ---- per frame ------------------------------------------------------------------------------------
@@ -132,7 +151,7 @@ class FrameTracker:
         found: dict[str, locate.Candidate | None] = {n: None for n in NAMES}
         for n in NAMES:
             st = self.states[n]
-            if st.xy is None or t - st.t_last > self.params.max_predict_s:
+            if st.xy is None or t - st.t_last > self.max_predict:
                 continue
             found[n] = self._search_near(img, st, t)
         # Two markers never share a detection.
@@ -152,7 +171,7 @@ class FrameTracker:
             if c is not None:
                 self._accept(st, c, t)
                 out[n] = Observation(c.x, c.y, c.score, DETECTED)
-            elif st.xy is not None and t - st.t_last <= self.params.max_predict_s:
+            elif st.xy is not None and t - st.t_last <= self.max_predict:
                 p = st.predict(t)
                 out[n] = Observation(float(p[0]), float(p[1]), 0.0, PREDICTED)
             else:
@@ -227,7 +246,7 @@ class FrameTracker:
                 found[n] = best
                 taken.append(best.xy)
                 # Velocity is unknown after a loss: start again from rest.
-                if t - st.t_last > self.params.max_predict_s:
+                if t - st.t_last > self.max_predict:
                     st.vel = np.zeros(2)
 
     def _initialise(self, found: dict, pools: dict) -> None:
@@ -274,12 +293,18 @@ class FrameTracker:
             self.travel = v / max(float(np.hypot(*v)), 1e-9)
 
     def _accept(self, st: MarkerState, c: locate.Candidate, t: float) -> None:
-        if st.xy is not None and 0 < t - st.t_last <= self.params.max_predict_s:
+        if st.xy is not None and 0 < t - st.t_last <= self.max_predict:
             st.vel = (c.xy - st.xy) / (t - st.t_last)
         st.xy = c.xy
         st.t_last = t
         if st.n_det < self.params.learn_frames:
             st.colour = c.colour if st.colour is None else (st.colour * st.n_det + c.colour) / (st.n_det + 1)
+        # The size adapts slowly (blur and perspective change it a little across the view).
+        if st.area is None:
+            st.area = c.area
+        else:
+            st.area += (c.area - st.area) * (1.0 / (st.n_det + 1) if st.n_det < self.params.learn_frames
+                                             else 0.02)
         st.n_det += 1
 
 

@@ -23,7 +23,9 @@ SNR_HALF = 5.0
 
 @dataclass
 class Candidate:
-    """A detected blob: centre (px, full-resolution frame), feature peak, snr, score, BGR colour."""
+    """A detected blob: centre (px, full-resolution frame), feature peak, snr, score, BGR colour,
+    and ``area`` = centroid mass / peak (px^2 at the working scale): a brightness-free size that
+    drops when the ball is partly covered."""
 
     x: float
     y: float
@@ -31,6 +33,7 @@ class Candidate:
     snr: float
     score: float
     colour: np.ndarray
+    area: float = 0.0
 
     @property
     def xy(self) -> np.ndarray:
@@ -122,7 +125,9 @@ def locate_roi(frame: np.ndarray, centre: np.ndarray, half: int, spec: preproces
         snr = (v - med) / sig
         # Pixel centres of the downsampled image sit at fac * i + (fac - 1) / 2.
         gx, gy = x0 + fac * fx + 0.5 * (fac - 1), y0 + fac * fy + 0.5 * (fac - 1)
-        out.append(Candidate(gx, gy, v, snr, score_of(snr), ball_colour(frame, gx, gy, radius_px)))
+        area = mass / max(v - refine.FLOOR * v, 1e-9)
+        out.append(Candidate(gx, gy, v, snr, score_of(snr), ball_colour(frame, gx, gy, radius_px),
+                             area))
     out.sort(key=lambda c: -c.score)
     return out, noise
 

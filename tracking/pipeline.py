@@ -122,7 +122,7 @@ def track_video(video_path: str | Path, calib: Calibration, cfg=None,
         ok = np.all(np.isfinite(px), axis=1)
         if ok.any():
             world[ok] = calib.image_to_world(px[ok])
-        world, st = link.fill_gaps(times, world, st, params.max_gap_s, params.max_predict_s)
+        world, st = link.fill_gaps(times, world, st, tracker.max_gap, tracker.max_predict)
         res[n] = (world, st, score, px)
     swaps = list(tracker.swaps)
     head, tail = res["head"], res["tail"]

@@ -1,0 +1,141 @@
+"""``sandswim track``: the overhead video tracker for the mast markers (CONTRACT §7)."""
+from __future__ import annotations
+
+import argparse
+import logging
+import math
+
+from ._common import add_config_arg, finite_float
+
+DESCRIPTION = """\
+Track the head (S1) and tail (S7) mast markers through an overhead video and measure the swim.
+
+Reads every frame in order with its real presentation timestamp (dropped frames leave gaps),
+maps marker pixels to the container frame with the calibration (homography from >= 4 surface
+points, lens undistortion when camera_matrix/dist_coeffs are given, parallax correction
+H/(H-h) for the marker height), keeps head/tail identity by continuity and direction of travel,
+and gives each point a status: detected, predicted (short extrapolation at the end),
+interpolated (short gap between detections) or lost (long gap: no position is invented).
+
+Writes into DIR:
+  tracks.csv     t,head_x,head_y,tail_x,tail_y,head_status,tail_status  (s, m; lost = empty)
+  summary.json   status counts, scores, identity swaps, dropped frames, warnings, and the
+                 kinematics: forward speed over whole cycles (m/s), lateral amplitudes (m),
+                 wavelength from the configuration (m), eta = v/(f*lambda) with uncertainty,
+                 per-cycle values
+  overlay.mp4    the video with markers (colour = status), labels and 1 s trails
+  tracks.png     the tracks in the plane and against time
+With --bag OUT.mcap also writes /tracking/head and /tracking/tail (geometry_msgs/PointStamped,
+frame_id container, z = marker height, stamp = frame time) and /sandswim/run_config.
+"""
+
+EPILOG = """\
+calibration file (YAML, CONTRACT §7):
+  image_points: [[u, v], ...]      >= 4 pixels of known points on the sand surface
+  world_points: [[x, y], ...]      the same points in the container frame (m, z = 0)
+  camera_position: [x, y, height]  camera centre (m)
+  marker_height: 0.08              marker ball centre above the surface (m)
+  camera_matrix / dist_coeffs      optional lens calibration (OpenCV convention)
+  marker_diameter: 0.02            optional (m); marker_colors: {head: "#ff6600", tail: ...}
+                                   optional colour hint (r, g, b)
+"""
+
+
+def register(sub) -> None:
+    p = sub.add_parser("track", help="track the mast markers in an overhead video",
+                       description=DESCRIPTION, epilog=EPILOG,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("video", metavar="VIDEO", help="video file (any FFmpeg-readable format)")
+    p.add_argument("--calibration", required=True, metavar="CALIB.yaml",
+                   help="tracking calibration (CONTRACT §7)")
+    p.add_argument("--out", required=True, metavar="DIR", help="output directory (created)")
+    add_config_arg(p)
+    p.add_argument("--bag", metavar="OUT.mcap", default=None,
+                   help="also write /tracking/head and /tracking/tail into this MCAP bag")
+    p.add_argument("--start-time", type=finite_float, default=None, metavar="S",
+                   help="video time (s) where whole-cycle analysis starts; default: first frame "
+                        "+ wave.ramp_cycles / wave.frequency")
+    p.add_argument("--stamp-offset", type=finite_float, default=0.0, metavar="S",
+                   help="seconds added to video times for bag stamps (e.g. the recording's "
+                        "epoch start); default 0")
+    p.add_argument("--max-gap", type=finite_float, default=None, metavar="S",
+                   help="longest gap (s) that is interpolated, (0, 2]; default 0.25, and never "
+                        "more than 0.15 wave cycle")
+    p.add_argument("--no-overlay", action="store_true", help="skip overlay.mp4 (faster)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from pathlib import Path
+
+    from sandswim_core.config import load_config
+    from sandswim_core.errors import UserError
+    from tracking import link, pipeline
+    from tracking.calibration import load_calibration
+
+    log = logging.getLogger("sandswim.track")
+    calib = load_calibration(args.calibration)
+    cfg = load_config(args.config)
+    params = link.TrackerParams()
+    if args.max_gap is not None:
+        if not 0 < args.max_gap <= 2:
+            raise UserError(f"--max-gap = {args.max_gap:g}: must be in (0, 2] s")
+        params.max_gap_s = args.max_gap
+    progress = not args.no_progress
+    result = pipeline.track_video(args.video, calib, cfg, params, progress=progress,
+                                  start_time=args.start_time)
+    out = Path(args.out)
+    paths = pipeline.write_outputs(result, out, overlay=not args.no_overlay, progress=progress)
+    if args.bag:
+        paths["bag"] = write_bag(result, args.bag, cfg, args.stamp_offset)
+    for w in result.warnings:
+        log.warning("%s", w)
+    summary = result.summary()
+    kin = summary["kinematics"]
+    counts = {n: summary[n]["status_counts"] for n in ("head", "tail")}
+    print(f"tracked {summary['frames']} frames ({summary['duration_s']:.2f} s); "
+          f"head {_fmt_counts(counts['head'])}; tail {_fmt_counts(counts['tail'])}")
+    if summary["dropped_frames"]["missing_frames"]:
+        print(f"dropped frames: {summary['dropped_frames']['missing_frames']} in "
+              f"{len(summary['dropped_frames']['gaps'])} gaps")
+    if summary["identity_swaps"]:
+        print(f"identity swaps corrected: {len(summary['identity_swaps'])}")
+    if kin.get("speed") is not None:
+        print(f"speed {kin['speed']:.4f} ± {kin['speed_err']:.4f} m/s over {kin['cycles_used']} "
+              f"cycles; eta {kin['eta']:.3f} ± {kin['eta_err']:.3f} "
+              f"(lambda {kin['wavelength']:.3f} m from the configuration)")
+    else:
+        print(f"kinematics: {kin.get('note', 'not available')}")
+    for w in result.warnings:
+        print(f"warning: {w}")
+    print("wrote " + ", ".join(str(p) for p in paths.values()))
+    return 0
+
+
+def _fmt_counts(c: dict) -> str:
+    return ", ".join(f"{v} {k}" for k, v in c.items() if v)
+
+
+def write_bag(result, path, cfg, stamp_offset: float = 0.0):
+    """Write the tracks (every frame with a position) and the run config into an MCAP bag."""
+    from pathlib import Path
+
+    from sandswim_ros.bag import BagWriter
+    from sandswim_ros.msgconv import point_stamped, string_msg
+    from sandswim_ros.topics import RUN_CONFIG, TRACKING_HEAD, TRACKING_TAIL
+
+    path = Path(path)
+    z = result.marker_height
+    t0 = int(round((result.times[0] + stamp_offset) * 1e9)) if len(result.times) else 0
+    with BagWriter(path) as w:
+        w.write(RUN_CONFIG, string_msg(cfg.to_yaml()), t0)
+        for k, t in enumerate(result.times):
+            ns = int(round((t + stamp_offset) * 1e9))
+            for topic, xy in ((TRACKING_HEAD, result.head[k]), (TRACKING_TAIL, result.tail[k])):
+                if math.isfinite(xy[0]) and math.isfinite(xy[1]):
+                    w.write(topic, point_stamped(xy[0], xy[1], z, ns), ns)
+    return path
+
+
+__all__ = ["register", "run", "write_bag"]
