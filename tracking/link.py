@@ -118,10 +118,10 @@ class FrameTracker:
             hint = self.calib.marker_colors.get(n)
             d = preprocess.colour_direction(hint, bed) if hint is not None else None
             specs[n] = preprocess.FeatureSpec(self.radius, preprocess.unit(bed), d)
-            if hint is not None:
-                self.states[n].colour = np.asarray(hint, float)
-                self.states[n].n_det = self.params.learn_frames  # a given colour is not re-learned
         self.specs = specs
+        hh, th = specs["head"].hint, specs["tail"].hint
+        #: Distinct colour hints decide identity on their own (no direction-of-travel rule).
+        self.by_colour = hh is not None and th is not None and not np.allclose(hh, th, atol=0.05)
 
     # ---- geometry helpers ---------------------------------------------------------------------------
     def _world(self, xy: np.ndarray) -> np.ndarray:
@@ -232,7 +232,7 @@ class FrameTracker:
                         continue
                     # The head lies ahead of the tail along the direction of travel.
                     ahead = float(np.dot(w - self._world(found[other].xy), self.travel))
-                    if (n == "head") != (ahead > 0):
+                    if not self.by_colour and (n == "head") != (ahead > 0):
                         continue
                 if st.xy is not None:
                     reach = self._max_step_px(t - st.t_last) + 3 * self.radius
@@ -263,7 +263,7 @@ class FrameTracker:
                 d = float(np.hypot(*(wa - wb)))
                 if not self.sep_range[0] <= d <= self.sep_range[1]:
                     continue
-                if np.dot(wa - wb, self.travel) <= 0:
+                if not self.by_colour and np.dot(wa - wb, self.travel) <= 0:
                     continue
                 s = a.score + b.score
                 if s > best_s:
@@ -276,7 +276,7 @@ class FrameTracker:
         if h is None or tl is None:
             return
         d = self._world(h.xy) - self._world(tl.xy)
-        if float(np.dot(d, self.travel)) < 0:
+        if not self.by_colour and float(np.dot(d, self.travel)) < 0:
             found["head"], found["tail"] = tl, h
             sh, stt = self.states["head"], self.states["tail"]
             # Swap the learned states too so continuity follows the corrected labels.

@@ -126,9 +126,10 @@ def track_video(video_path: str | Path, calib: Calibration, cfg=None,
         res[n] = (world, st, score, px)
     swaps = list(tracker.swaps)
     head, tail = res["head"], res["tail"]
-    # Direction of travel over the whole run: the body moves towards the head.
+    # Direction of travel over the whole run: the body moves towards the head (unless distinct
+    # colour hints already say which is which).
     both = (head[1] == link.DETECTED) & (tail[1] == link.DETECTED)
-    if both.sum() >= 2:
+    if both.sum() >= 2 and not tracker.by_colour:
         body = 0.5 * (head[0][both] + tail[0][both])
         net = body[-1] - body[0]
         ht = (head[0][both] - tail[0][both]).mean(axis=0)
