@@ -45,6 +45,40 @@ def _sleep_until(t: float, stop: threading.Event) -> None:
             time.sleep(0)
 
 
+def _prefetch(iterable, stop: threading.Event, maxsize: int = 64):
+    """Iterate ``iterable`` in a background thread (chunk reading and decompression off the
+    publishing thread, so the schedule is not held up by them); errors are re-raised here."""
+    import queue
+
+    q: queue.Queue = queue.Queue(maxsize=maxsize)
+    done = object()
+
+    def fill():
+        try:
+            for item in iterable:
+                while not stop.is_set():
+                    try:
+                        q.put(item, timeout=0.1)
+                        break
+                    except queue.Full:
+                        continue
+                if stop.is_set():
+                    return
+            q.put(done)
+        except BaseException as exc:  # noqa: BLE001 - handed to the consumer
+            q.put(exc)
+
+    thread = threading.Thread(target=fill, name="bag-prefetch", daemon=True)
+    thread.start()
+    while True:
+        item = q.get()
+        if item is done:
+            return
+        if isinstance(item, BaseException):
+            raise item
+        yield item
+
+
 class Player:
     """Publishers for a bag's topics and the replay loop (see module docstring)."""
 
@@ -115,7 +149,8 @@ class Player:
         wall_base = t_wall0
         while not stop.is_set():
             next_clock = start
-            for raw in self.reader.raw_messages(self.topics, start_ns=start):
+            inner = threading.Event()
+            for raw in _prefetch(self.reader.raw_messages(self.topics, start_ns=start), inner):
                 if stop.is_set():
                     break
                 due = wall_base + (raw.log_time_ns - start) / 1e9 / rate
@@ -129,6 +164,7 @@ class Player:
                 stats.messages += 1
                 stats.bytes += len(raw.data)
                 stats.counts[raw.topic] = stats.counts.get(raw.topic, 0) + 1
+            inner.set()
             stats.loops += 1
             if not loop or stop.is_set():
                 break

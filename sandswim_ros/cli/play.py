@@ -33,6 +33,10 @@ def register(sub) -> None:
     p.add_argument("--wait-for-subscribers", type=finite_float, default=None, metavar="S",
                    help="wait up to S seconds until every topic has a subscriber (so nothing "
                         "is lost at the start)")
+    p.add_argument("--default-dds", action="store_true",
+                   help="keep Fast DDS's built-in transports (default: a profile with 64 MB "
+                        "shared-memory segments so camera images are not fragmented; skipped "
+                        "when FASTRTPS_DEFAULT_PROFILES_FILE is set)")
     p.set_defaults(func=run)
 
 
@@ -55,6 +59,10 @@ def run(args) -> int:
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
+    if not args.default_dds:
+        from sandswim_ros.bag.dds import apply_large_sample_profile
+
+        apply_large_sample_profile()
     rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
     node = rclpy.create_node("sandswim_player")
     try:

@@ -31,6 +31,10 @@ def register(sub) -> None:
                         "recorder is killed (0.05-10 s, default 0.5)")
     p.add_argument("--compression", choices=("zstd", "lz4", "none"), default="zstd",
                    help="chunk compression (default zstd; lz4 is faster for camera images)")
+    p.add_argument("--default-dds", action="store_true",
+                   help="keep Fast DDS's built-in transports (default: a profile with 64 MB "
+                        "shared-memory segments so camera images are not fragmented; skipped "
+                        "when FASTRTPS_DEFAULT_PROFILES_FILE is set)")
     p.set_defaults(func=run)
 
 
@@ -53,6 +57,10 @@ def run(args) -> int:
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
+    if not args.default_dds:
+        from sandswim_ros.bag.dds import apply_large_sample_profile
+
+        apply_large_sample_profile()
     rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
     try:
         stats = record(args.out, args.topics or None, duration=args.duration, stop=stop,
