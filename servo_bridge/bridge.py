@@ -230,6 +230,12 @@ class ServoBridge:
         return replies
 
     # -- reporting -------------------------------------------------------------------------
+    def _rate(self, t: int) -> float:
+        """FRAMEs per second over the last second: count / (span since the oldest + 1 period)."""
+        if not self._sends:
+            return 0.0
+        return len(self._sends) * 1e9 / (t - self._sends[0] + FRAME_NS)
+
     def stats(self, t_ns: int | None = None) -> BridgeStats:
         t = self.clock() if t_ns is None else t_ns
         while self._sends and t - self._sends[0] > 1_000_000_000:
@@ -240,7 +246,7 @@ class ServoBridge:
         ls = self.link.stats if self.link is not None else None
         return BridgeStats(
             link_up=link_up, port_open=port_open, frames_sent=self.frames_sent,
-            frames_per_s=float(len(self._sends)), last_reply_age_s=age, stale=self.stale,
+            frames_per_s=self._rate(t), last_reply_age_s=age, stale=self.stale,
             mode=self.mode, mcu=self.last_status, reply_crc_errors=self._decoder.crc_errors,
             reply_framing_errors=self._decoder.framing_errors,
             connects=ls.connects if ls else 0, losses=ls.losses if ls else 0,

@@ -52,7 +52,12 @@ def test_round_trip_every_frame_and_pulse_exact(emulator):
     bridge = ServoBridge(CAL, LAYOUT, link, stale_after_s=1.0)
     sent = []
     rng = np.random.default_rng(1)
-    hb = Heartbeat(bridge, on_tick=lambda r: r.sent and sent.append((r.seq, tuple(r.pulses_us))))
+    def record(r):
+        if r.sent:
+            sent.append((r.seq, None if r.pulses_us is None else tuple(r.pulses_us)))
+
+    bridge.command(rng.uniform(-1.7, 1.7, 6))
+    hb = Heartbeat(bridge, on_tick=record)
     hb.start()
     t_end = time.monotonic() + 1.5
     while time.monotonic() < t_end:                      # commands at ~200 Hz, frames at 50 Hz
@@ -61,11 +66,10 @@ def test_round_trip_every_frame_and_pulse_exact(emulator):
     hb.stop()
     for _ in range(500):                                 # and a fast burst, back to back
         bridge.command(rng.uniform(-1.7, 1.7, 6))
-        r = bridge.tick()
-        sent.append((r.seq, tuple(r.pulses_us)))
+        record(bridge.tick())
         time.sleep(0.0003)
     assert wait_for(lambda: len(emulator.core.frame_log) >= len(sent))
-    got = [(seq, pulses) for seq, pulses, limp, _ in emulator.core.frame_log]
+    got = [(seq, None if limp else pulses) for seq, pulses, limp, _ in emulator.core.frame_log]
     assert got == sent and len(sent) > 560
     assert link.stats.short_writes == 0
     bridge.poll()
