@@ -1,0 +1,88 @@
+"""``sandswim track``: files written, CSV columns, overlay video, bag topics, clear errors."""
+from __future__ import annotations
+
+import csv
+import json
+
+import cv2
+import numpy as np
+import yaml
+
+from sandswim_ros.cli import main
+from tracking_synth import SPEED, small_config
+
+
+def _config_file(tmp_path):
+    path = tmp_path / "run.yaml"
+    path.write_text(small_config().to_yaml())
+    return path
+
+
+def test_track_writes_csv_summary_overlay_plot_and_bag(synthetic, tmp_path, capsys):
+    sv = synthetic("dropped")
+    out = tmp_path / "out"
+    bag = tmp_path / "tracks.mcap"
+    rc = main(["track", str(sv.video), "--calibration", str(sv.calibration), "--out", str(out),
+               "--config", str(_config_file(tmp_path)), "--bag", str(bag), "--no-progress"])
+    assert rc == 0
+    text = capsys.readouterr().out
+    assert "dropped frames: 6" in text and "eta" in text
+    rows = list(csv.DictReader((out / "tracks.csv").open()))
+    assert list(rows[0].keys()) == ["t", "head_x", "head_y", "tail_x", "tail_y", "head_status",
+                                    "tail_status"]
+    assert len(rows) == len(sv.times)
+    assert {r["head_status"] for r in rows} <= {"detected", "predicted", "interpolated", "lost"}
+    t = np.array([float(r["t"]) for r in rows])
+    assert np.allclose(t, sv.times, atol=1e-6)
+    hx = np.array([float(r["head_x"]) for r in rows])
+    assert np.max(np.abs(hx - sv.head[:, 0])) < 3e-3
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["dropped_frames"]["missing_frames"] == 6
+    assert abs(summary["kinematics"]["speed"] / SPEED - 1) < 0.02
+    assert len(summary["kinematics"]["per_cycle"]) == 2
+    cap = cv2.VideoCapture(str(out / "overlay.mp4"))
+    assert int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) == len(sv.times)
+    ok, frame = cap.read()
+    assert ok and frame.shape[:2] == (360, 640)
+    assert (out / "tracks.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+    # The bag, read independently with rosbags.
+    from rosbags.highlevel import AnyReader
+
+    with AnyReader([bag]) as reader:
+        topics = {c.topic: c.msgtype for c in reader.connections}
+        assert topics["/tracking/head"] == "geometry_msgs/msg/PointStamped"
+        assert topics["/tracking/tail"] == "geometry_msgs/msg/PointStamped"
+        heads = [reader.deserialize(raw, c.msgtype) for c, _, raw in reader.messages()
+                 if c.topic == "/tracking/head"]
+    assert len(heads) == len(sv.times)
+    m = heads[3]
+    assert m.header.frame_id == "container"
+    assert m.point.z == 0.08
+    assert m.header.stamp.sec * 10**9 + m.header.stamp.nanosec == round(sv.times[3] * 1e9)
+
+
+def test_bad_calibration_is_one_line_error(synthetic, tmp_path, capsys):
+    sv = synthetic("plain")
+    cal = yaml.safe_load(sv.calibration.read_text())
+    cal["image_points"] = cal["image_points"][:3]
+    cal["world_points"] = cal["world_points"][:3]
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(yaml.safe_dump(cal))
+    rc = main(["track", str(sv.video), "--calibration", str(bad), "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2
+    assert err[-1].startswith("sandswim: error: ") and "at least 4" in err[-1]
+    assert "Traceback" not in "\n".join(err)
+
+
+def test_corrupt_video_is_one_line_error(tmp_path, capsys):
+    video = tmp_path / "v.mp4"
+    video.write_bytes(b"\x00\x00\x00\x18ftypmp42" + b"\x00" * 5000)
+    cal = tmp_path / "c.yaml"
+    cal.write_text(yaml.safe_dump({"image_points": [[0, 0], [100, 0], [100, 100], [0, 100]],
+                                   "world_points": [[0, 0], [0.1, 0], [0.1, 0.1], [0, 0.1]],
+                                   "camera_position": [0.05, 0.05, 1.5], "marker_height": 0.08}))
+    rc = main(["track", str(video), "--calibration", str(cal), "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err
+    assert rc == 2 and "sandswim: error: cannot read video" in err and "Traceback" not in err
