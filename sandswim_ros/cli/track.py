@@ -65,6 +65,40 @@ def register(sub) -> None:
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.set_defaults(func=run)
 
+    live = sub.add_parser("track-live", help="run the live tracker node on the camera topics",
+                          description="Run the tracker node: subscribes to /camera/image_raw and "
+                          "/camera/image_raw/compressed, publishes /tracking/head and "
+                          "/tracking/tail (geometry_msgs/PointStamped, m, frame_id container, "
+                          "z = marker height, stamp = image stamp). Ctrl-C stops.")
+    live.add_argument("--calibration", required=True, metavar="CALIB.yaml",
+                      help="tracking calibration (CONTRACT §7)")
+    add_config_arg(live)
+    live.add_argument("--no-predicted", action="store_true",
+                      help="publish detected points only (no short predictions while hidden)")
+    live.add_argument("--use-sim-time", action="store_true", help="follow /clock")
+    live.set_defaults(func=run_live)
+
+
+def run_live(args) -> int:
+    import rclpy
+    from rclpy.parameter import Parameter
+
+    from sandswim_core.config import load_config
+    from tracking.calibration import load_calibration
+
+    calib = load_calibration(args.calibration)   # refuse a bad file before touching ROS
+    cfg = load_config(args.config)
+    from sandswim_ros.node_util import run_nodes
+    from tracking.node import TrackerNode
+
+    rclpy.init()
+    node = TrackerNode(calib, cfg, parameter_overrides=[
+        Parameter("calibration", value=str(args.calibration)),
+        Parameter("publish_predicted", value=not args.no_predicted),
+        Parameter("use_sim_time", value=bool(args.use_sim_time))])
+    run_nodes([node])
+    return 0
+
 
 def run(args) -> int:
     from pathlib import Path
