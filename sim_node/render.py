@@ -131,7 +131,7 @@ class Camera:
         """Image scale (px/m) at the image centre for objects at height ``z`` m."""
         return self.fx / (self.position[2] - z)
 
-    def calibration_dict(self, marker_height: float, grid: tuple[int, int] = (5, 3),
+    def calibration_dict(self, marker_height: float = 0.08, grid: tuple[int, int] = (5, 3),
                          inset: float = 0.02, extra: dict | None = None) -> dict:
         """The CONTRACT §7 tracking calibration for this camera.
 
@@ -156,7 +156,7 @@ class Camera:
             calib.update(extra)
         return calib
 
-    def write_calibration(self, path: str | Path, marker_height: float, **kwargs) -> Path:
+    def write_calibration(self, path: str | Path, marker_height: float = 0.08, **kwargs) -> Path:
         """Write :meth:`calibration_dict` as YAML to ``path``; returns the path."""
         path = Path(path)
         path.write_text(yaml.safe_dump(self.calibration_dict(marker_height, **kwargs),
