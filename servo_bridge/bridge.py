@@ -253,6 +253,25 @@ class ServoBridge:
             last_error=ls.last_error if ls else "")
 
 
+def set_realtime(priority: int) -> bool:
+    """Put the calling thread under SCHED_FIFO ``priority`` (1..99; needs CAP_SYS_NICE).
+
+    On a loaded machine this is what keeps a 20 ms period within a fraction of a millisecond:
+    the thread then preempts every normal process when its deadline comes. Returns False (and
+    logs why) if refused; 0 does nothing.
+    """
+    import os
+
+    if priority <= 0:
+        return False
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(int(priority)))
+    except (OSError, AttributeError) as exc:
+        log.warning("real-time priority %d refused (%s); running at normal priority", priority, exc)
+        return False
+    return True
+
+
 class Heartbeat:
     """Calls ``bridge.tick()`` every ``period_ns`` on absolute deadlines, in a thread.
 
@@ -263,7 +282,9 @@ class Heartbeat:
     """
 
     def __init__(self, bridge: ServoBridge, on_tick: Callable[[TickResult], None] | None = None,
-                 period_ns: int = FRAME_NS, spin_us: int = 300):
+                 period_ns: int = FRAME_NS, spin_us: int = 300, realtime_priority: int = 0):
+        self.realtime_priority = int(realtime_priority)
+        self.realtime = False
         self.bridge = bridge
         self.on_tick = on_tick
         self.period_ns = int(period_ns)
@@ -286,6 +307,7 @@ class Heartbeat:
             self._thread = None
 
     def _run(self) -> None:
+        self.realtime = set_realtime(self.realtime_priority)
         clock = self.bridge.clock
         deadline = clock()
         while not self._stop.is_set():

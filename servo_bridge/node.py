@@ -14,7 +14,11 @@ last_reply_age_s, and the MCU counters.
 
 Parameters (read at start): ``port`` (device or symlink), ``baud``, ``failsafe``
 (hold|neutral|limp, host side, after ``stale_after_s`` s without a command), ``watchdog_ms`` and
-``mcu_failsafe`` (sent to the MCU), ``reply_timeout_s``, ``reconnect_s``.
+``mcu_failsafe`` (sent to the MCU), ``reply_timeout_s``, ``reconnect_s``,
+``realtime_priority`` (SCHED_FIFO for the heartbeat thread). On a loaded machine the period stays
+within a fraction of a millisecond only if every thread that can hold the GIL is real-time too
+(else the heartbeat waits for a preempted GIL holder): run the bridge's process under
+``chrt -f 50`` (see bench/bridge_timing.py for the figures).
 """
 from __future__ import annotations
 
@@ -44,7 +48,7 @@ class ServoBridgeNode(Node):
     def __init__(self, cfg: RunConfig, port: str = "/dev/ttyUSB0", baud: int = 115200,
                  failsafe: str = "hold", stale_after_s: float = 0.1, watchdog_ms: int = 100,
                  mcu_failsafe: str = "neutral", reply_timeout_s: float = 0.5,
-                 reconnect_s: float = 0.5, **kwargs):
+                 reconnect_s: float = 0.5, realtime_priority: int = 0, **kwargs):
         super().__init__("servo_bridge", **kwargs)
         p = {
             "port": self.declare_parameter("port", port).value,
@@ -59,6 +63,9 @@ class ServoBridgeNode(Node):
                                               60.0, "link ERROR when the MCU is silent this long (s)").value,
             "reconnect_s": declare_ranged(self, "reconnect_s", float(reconnect_s), 0.01, 60.0,
                                           "retry interval while the port is gone (s)").value,
+            "realtime_priority": declare_ranged(
+                self, "realtime_priority", int(realtime_priority), 0, 99,
+                "SCHED_FIFO priority of the heartbeat thread (0 = normal; needs CAP_SYS_NICE)").value,
         }
         for key in ("failsafe", "mcu_failsafe"):
             Failsafe.parse(p[key])          # ValueError naming the allowed values
@@ -81,7 +88,8 @@ class ServoBridgeNode(Node):
         self._last_level: int | None = None
         self.last_diag: tuple[int, str, dict] | None = None
         self.create_timer(1.0, self.publish_diagnostics)
-        self.heartbeat = Heartbeat(self.bridge, on_tick=self._on_tick).start()
+        self.heartbeat = Heartbeat(self.bridge, on_tick=self._on_tick,
+                                   realtime_priority=p["realtime_priority"]).start()
 
     # -- ROS callbacks ---------------------------------------------------------------------
     def _on_command(self, msg: JointState) -> None:

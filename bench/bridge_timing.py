@@ -1,0 +1,198 @@
+"""Servo bridge timing over a pseudo-terminal, with the other CPU core(s) loaded.
+
+    .venv/bin/python bench/bridge_timing.py --duration 600 [--json out.json]
+
+Runs the bridge core (ServoBridge + Heartbeat + SerialLink, as the node does) sending a 1 Hz
+Eq. 3 wave, commanded from a separate 50 Hz thread as the controller would, to the MCU emulator
+in its own process on a pty (the emulator stands for the microcontroller; it time-stamps every
+FRAME it accepts). Busy-loop processes load every other core. Prints:
+
+* frame period at the sender (time between heartbeat writes) and at the receiver (time between
+  FRAME arrivals at the emulator): p50 / p99 / max, and the p99 / max of |period - 20 ms|
+  (target: p99 error < 0.5 ms);
+* command-to-bytes latency: from ``bridge.command()`` to the write of the FRAME carrying it.
+  With a fixed 20 ms heartbeat this is 0..20 ms by design (the MCU latches frames on its own
+  20 ms period anyway); its spread shows the scheduling delay on top.
+* frames lost / corrupted on the way (sequence gaps, CRC errors at the emulator).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import multiprocessing as mp
+import os
+import sys
+import threading
+import time
+
+import numpy as np
+
+FRAME_NS = 20_000_000
+
+
+def _burn() -> None:  # pragma: no cover - a load generator
+    x = 0
+    while True:
+        x = (x * 1103515245 + 12345) & 0xFFFFFFFF
+
+
+def _mcu(conn, priority: int) -> None:
+    from sandswim_core.config import default_config
+    from servo_bridge.bridge import set_realtime
+    from servo_bridge.emulator import McuEmulator
+
+    # The emulator stands for dedicated hardware: give it the CPU when bytes arrive, so its
+    # arrival stamps measure the link, not this machine's scheduler.
+    sys.setswitchinterval(0.0005)
+    set_realtime(priority)          # inherited by the emulator thread started below
+
+    emu = McuEmulator(None, default_config())
+    emu.core.frame_log = []
+    conn.send(emu.path)
+    emu.start()
+    conn.recv()                        # stop signal
+    emu.stop()
+    log = emu.core.frame_log
+    st = emu.core.status()
+    conn.send({"seq": [r[0] for r in log], "t_ns": [r[3] for r in log],
+               "crc_errors": st.crc_errors, "framing_errors": st.framing_errors,
+               "rejected": st.rejected, "seq_gaps": st.seq_gaps})
+    emu.close()
+
+
+def _pct(a: np.ndarray) -> dict:
+    if a.size == 0:
+        return {"n": 0}
+    return {"n": int(a.size), "p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99)),
+            "max": float(a.max()), "min": float(a.min()), "mean": float(a.mean())}
+
+
+def _period_stats(t_ns: np.ndarray) -> dict:
+    periods_ms = np.diff(np.sort(t_ns)) / 1e6
+    err = np.abs(periods_ms - FRAME_NS / 1e6)
+    out = {"period_ms": _pct(periods_ms), "abs_error_ms": _pct(err)}
+    return out
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--duration", type=float, default=600.0, help="seconds to run (default 600)")
+    ap.add_argument("--load", type=int, default=None,
+                    help="busy-loop processes (default: CPU count - 1, at least 1; 0 = none)")
+    ap.add_argument("--spin-us", type=int, default=300,
+                    help="heartbeat busy-waits this long before each deadline (us), default 300")
+    ap.add_argument("--realtime-priority", type=int, default=50, metavar="P",
+                    help="SCHED_FIFO priority of the heartbeat thread and the emulator process "
+                         "(1..99, needs root/CAP_SYS_NICE; 0 = normal scheduling); default 50")
+    ap.add_argument("--json", metavar="FILE", help="also write the figures as JSON")
+    args = ap.parse_args(argv)
+    if not args.duration > 0:
+        ap.error("--duration must be > 0 s")
+
+    from tqdm import tqdm
+
+    from controller.wave import eq3
+    from sandswim_core.config import default_config
+    from servo_bridge.bridge import Heartbeat, ServoBridge
+    from servo_bridge.calibration import ServoCalibration
+    from servo_bridge.cd4017 import layout_from_config
+    from servo_bridge.link import SerialLink
+
+    sys.setswitchinterval(0.0005)      # the heartbeat thread gets the GIL back promptly
+    ctx = mp.get_context("spawn")
+    n_load = max(1, (os.cpu_count() or 2) - 1) if args.load is None else args.load
+    burners = [ctx.Process(target=_burn, daemon=True) for _ in range(n_load)]
+    for b in burners:
+        b.start()
+    parent, child = ctx.Pipe()
+    mcu = ctx.Process(target=_mcu, args=(child, args.realtime_priority), daemon=True)
+    mcu.start()
+    path = parent.recv()
+
+    cfg = default_config()
+    cal = ServoCalibration.from_config(cfg)
+    bridge = ServoBridge(cal, layout_from_config(cfg), SerialLink(path), stale_after_s=0.5)
+    writes, latencies, lock = [], [], threading.Lock()
+
+    def on_tick(r) -> None:
+        if r.sent:
+            with lock:
+                writes.append(r.t_ns)
+                if r.latency_ns is not None:
+                    latencies.append(r.latency_ns)
+
+    stop = threading.Event()
+
+    def commander() -> None:          # the controller's 50 Hz stream, its own clock and phase
+        t0 = time.monotonic_ns() + 7_000_000
+        k = 0
+        while not stop.is_set():
+            deadline = t0 + k * FRAME_NS
+            delay = (deadline - time.monotonic_ns()) / 1e9
+            if delay > 0:
+                time.sleep(delay)
+            bridge.command(eq3(k * 0.02, 6, 1.0, 1.0, 0.8))
+            k += 1
+
+    load_avg = os.getloadavg()
+    # Every thread of this process that can hold the GIL must be real-time too, or the heartbeat
+    # waits for a preempted normal-priority GIL holder (priority inversion): set it on the main
+    # thread before the others start, they inherit it.
+    from servo_bridge.bridge import set_realtime
+
+    set_realtime(args.realtime_priority - 1 if args.realtime_priority > 1 else 0)
+    hb = Heartbeat(bridge, on_tick=on_tick, spin_us=args.spin_us,
+                   realtime_priority=args.realtime_priority)
+    cmd = threading.Thread(target=commander, daemon=True)
+    cmd.start()
+    hb.start()
+    t_start = time.monotonic()
+    with tqdm(total=int(args.duration), unit="s", desc="bridge timing", file=sys.stderr) as bar:
+        while (el := time.monotonic() - t_start) < args.duration:
+            time.sleep(min(1.0, args.duration - el))
+            bar.n = int(time.monotonic() - t_start)
+            bar.refresh()
+    hb.stop()
+    stop.set()
+    parent.send("stop")
+    rx = parent.recv()
+    mcu.join(timeout=5)
+    for b in burners:
+        b.terminate()
+    bridge.link.close()
+
+    sent = np.array(writes, dtype=np.int64)
+    arrive = np.array(rx["t_ns"], dtype=np.int64)
+    lat_ms = np.array(latencies, dtype=float) / 1e6
+    result = {
+        "duration_s": args.duration, "load_processes": n_load,
+        "realtime_priority": args.realtime_priority if hb.realtime else 0, "cpu_count": os.cpu_count(),
+        "loadavg_at_start": load_avg, "frames_sent": int(sent.size),
+        "frames_received": int(arrive.size), "heartbeat_overruns": hb.overruns,
+        "sender": _period_stats(sent), "receiver": _period_stats(arrive),
+        "command_to_bytes_ms": _pct(lat_ms),
+        "link_errors": {k: rx[k] for k in ("crc_errors", "framing_errors", "rejected", "seq_gaps")},
+    }
+    s, r = result["sender"], result["receiver"]
+    print(f"bridge timing over a pty, {args.duration:g} s, {n_load} busy process(es), "
+          f"heartbeat {'SCHED_FIFO ' + str(args.realtime_priority) if hb.realtime else 'normal priority'}, "
+          f"{os.cpu_count()} CPUs, load average at start {load_avg[0]:.2f}")
+    print(f"frames sent {sent.size}, received {arrive.size}, heartbeat overruns {hb.overruns}, "
+          f"link errors {result['link_errors']}")
+    for name, st in (("sender  ", s), ("receiver", r)):
+        p, e = st["period_ms"], st["abs_error_ms"]
+        print(f"{name} period ms: p50 {p['p50']:.3f}  p99 {p['p99']:.3f}  max {p['max']:.3f}  "
+              f"min {p['min']:.3f} | |error| p99 {e['p99']:.3f}  max {e['max']:.3f}")
+    c = result["command_to_bytes_ms"]
+    print(f"command-to-bytes latency ms: p50 {c['p50']:.3f}  p99 {c['p99']:.3f}  max {c['max']:.3f}")
+    ok = r["abs_error_ms"]["p99"] < 0.5
+    print(f"target p99 period error < 0.5 ms at the receiver: {'met' if ok else 'NOT met'}")
+    if args.json:
+        with open(args.json, "w") as fh:
+            json.dump(result, fh, indent=2)
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
