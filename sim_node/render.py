@@ -237,8 +237,13 @@ class Renderer:
             self.head_color = self.tail_color = np.array(o.particle_color, dtype=np.float32)
         self._gain = self._light_field()
         self.background = self._bed()
-        self._noise = [self._rng.normal(0.0, o.noise_sigma, (camera.height, camera.width, 3))
-                       .astype(np.int16) for _ in range(3)] if o.noise_sigma > 0 else []
+        # Sensor noise: a few precomputed fields, split into positive and negative uint8 parts
+        # so each frame needs only two saturating OpenCV adds (no int16 round trip).
+        self._noise = []
+        for _ in range(3 if o.noise_sigma > 0 else 0):
+            n = np.round(self._rng.normal(0.0, o.noise_sigma, (camera.height, camera.width, 3)))
+            self._noise.append((np.clip(n, 0, 255).astype(np.uint8),
+                                np.clip(-n, 0, 255).astype(np.uint8)))
         self._prev_poses: np.ndarray | None = None
         self._frame = 0
 
@@ -332,8 +337,8 @@ class Renderer:
             gain = 1.0 + o.flicker * math.sin(2 * math.pi * o.flicker_hz * t + 0.7 * self._frame)
             frame = cv2.convertScaleAbs(frame, alpha=gain)
         if self._noise:
-            n = self._noise[self._frame % len(self._noise)]
-            frame = np.clip(frame.astype(np.int16) + n, 0, 255).astype(np.uint8)
+            plus, minus = self._noise[self._frame % len(self._noise)]
+            frame = cv2.subtract(cv2.add(frame, plus), minus)
         if o.jpeg_quality:
             ok, buf = cv2.imencode(".jpg", frame, [int(cv2.IMWRITE_JPEG_QUALITY), int(o.jpeg_quality)])
             frame = cv2.imdecode(buf, cv2.IMREAD_COLOR)

@@ -65,6 +65,8 @@ class TrackResult:
                      "mean_score": float(np.mean(self.tail_score[self.tail_status == "detected"]))
                      if np.any(self.tail_status == "detected") else None},
             "identity_swaps": [{"t": s.t, "reason": s.reason} for s in self.swaps],
+            "events": status_events(self.times, {"head": self.head_status,
+                                                 "tail": self.tail_status}),
             "dropped_frames": {"gaps": self.gaps,
                                "missing_frames": int(sum(g["missing_frames"] for g in self.gaps))},
             "warnings": list(self.warnings),
@@ -73,6 +75,28 @@ class TrackResult:
                             "marker_height_m": self.marker_height},
             "kinematics": self.kinematics,
         }
+
+
+def status_events(times: np.ndarray, statuses: dict[str, np.ndarray]) -> list[dict]:
+    """Runs of frames in which a marker was not detected: what happened, when, for how long.
+
+    ``[{"marker": "head", "status": "interpolated", "t_start": s, "t_end": s, "frames": n}]``
+    """
+    out = []
+    for name, st in statuses.items():
+        k, n = 0, len(st)
+        while k < n:
+            if st[k] == link.DETECTED:
+                k += 1
+                continue
+            j = k
+            while j + 1 < n and st[j + 1] == st[k]:
+                j += 1
+            out.append({"marker": name, "status": str(st[k]), "t_start": float(times[k]),
+                        "t_end": float(times[j]), "frames": int(j - k + 1)})
+            k = j + 1
+    out.sort(key=lambda e: e["t_start"])
+    return out
 
 
 def track_frames(frames, calib: Calibration, cfg=None, params: link.TrackerParams | None = None,

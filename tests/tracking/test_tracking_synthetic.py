@@ -121,3 +121,11 @@ def test_short_gap_interpolated_long_gap_lost():
     assert np.max(np.abs(out[5:8] - xy[5:8])) < 1e-4
     assert list(status[15:35]) == [link.LOST] * 20 and np.all(np.isnan(out[15:35]))
     assert list(status[37:]) == [link.PREDICTED] * 3
+
+
+def test_summary_lists_what_happened_when(synthetic):
+    sv = synthetic("long_hidden")
+    events = _track(sv).summary()["events"]
+    lost = [e for e in events if e["marker"] == "head" and e["status"] == "lost"]
+    assert lost and lost[0]["frames"] >= 20
+    assert 0.38 <= lost[0]["t_start"] <= 0.6 and lost[0]["t_end"] <= 0.9
