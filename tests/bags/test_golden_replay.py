@@ -10,6 +10,10 @@ the recorded outputs:
   recorded /servo_frames pulse vector exactly (integer us), in command order (>= 80 % of the
   commands sent: the bridge heartbeat is not synchronised with the controller); /joint_states =
   the angles those pulses stand for, to 1e-12 rad.
+* tracker: the recorded camera frames through a fresh FrameTracker (the node's core) with the
+  bag's run config and the golden calibration -> the recorded /tracking/head and /tracking/tail:
+  the same stamps, positions to 1e-12 m (the frames were paced so the live tracker saw every
+  recorded frame); live: `Player` replays the frames into a tracker node, same comparison.
 """
 from __future__ import annotations
 
@@ -22,6 +26,8 @@ from sandswim_ros.bag import BagReader, load_run
 
 DATA = Path(__file__).resolve().parents[1] / "data"
 CONTROLLER_BRIDGE = DATA / "golden_controller_bridge.mcap"
+TRACKER = DATA / "golden_tracker.mcap"
+TRACKER_CALIBRATION = DATA / "golden_tracker_calibration.yaml"
 
 
 @pytest.fixture(scope="module")
@@ -144,3 +150,113 @@ def test_live_bridge_replay_matches_recorded_frames(run, ros_context):
         reader.close()
     assert stats.messages == len(run.commands)
     _check_frames_follow_commands(frames, expected)
+
+
+def _recorded_points(path: Path) -> dict[str, dict[int, tuple]]:
+    from sandswim_ros import msgconv as mc
+    from sandswim_ros import topics as T
+
+    out: dict[str, dict[int, tuple]] = {"head": {}, "tail": {}}
+    for topic, msg, _ in BagReader(path).messages([T.TRACKING_HEAD, T.TRACKING_TAIL]):
+        name = "head" if topic == T.TRACKING_HEAD else "tail"
+        out[name][mc.stamp_to_ns(msg.header.stamp)] = (msg.point.x, msg.point.y, msg.point.z)
+    return out
+
+
+def _assert_points_equal(got: dict, recorded: dict) -> None:
+    for name in ("head", "tail"):
+        assert len(recorded[name]) >= 45  # the golden run detects nearly every frame
+        assert sorted(got[name]) == sorted(recorded[name]), name
+        for stamp, xyz in recorded[name].items():
+            np.testing.assert_allclose(got[name][stamp], xyz, rtol=0, atol=1e-12)
+
+
+def test_tracker_replay_matches_recorded_tracks():
+    import cv2
+
+    from sandswim_core.config import parse_yaml
+    from sandswim_ros import msgconv as mc
+    from sandswim_ros import topics as T
+    from tracking import link
+    from tracking.calibration import load_calibration
+
+    reader = BagReader(TRACKER)
+    (_, cfg_msg, _), = reader.messages(T.RUN_CONFIG)
+    cfg = parse_yaml(cfg_msg.data)
+    calib = load_calibration(TRACKER_CALIBRATION)
+    tracker = link.FrameTracker(calib, cfg, link.TrackerParams())
+    got: dict[str, dict[int, tuple]] = {"head": {}, "tail": {}}
+    t0 = None
+    frames = sorted(((mc.stamp_to_ns(m.header.stamp), m) for _, m, _ in
+                     reader.messages(T.CAMERA_IMAGE)), key=lambda p: p[0])
+    assert len(frames) == 50
+    for stamp, msg in frames:  # what the node does with each frame, in stamp order
+        img = mc.image_array(msg)
+        if img.ndim == 2:
+            img = cv2.cvtColor(img, cv2.COLOR_GRAY2BGR)
+        t0 = stamp if t0 is None else t0
+        obs = tracker.update(img, (stamp - t0) * 1e-9)
+        for name, o in obs.items():
+            if o.status in (link.DETECTED, link.PREDICTED):
+                x, y = calib.image_to_world([[o.x, o.y]])[0]
+                got[name][stamp] = (x, y, calib.marker_height)
+    _assert_points_equal(got, _recorded_points(TRACKER))
+
+
+@pytest.mark.ros
+def test_live_tracker_replay_matches_recorded_tracks(ros_context):
+    """Replay the recorded config and frames through the Player's publishers (recorded QoS)
+    into a live tracker node, one frame at a time (camera QoS is best effort: pacing makes
+    sure the node sees every recorded frame, as it did when recording)."""
+    import time
+
+    from geometry_msgs.msg import PointStamped
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+
+    from sandswim_ros import msgconv as mc
+    from sandswim_ros import topics as T
+    from sandswim_ros.bag.play import Player
+    from sandswim_ros.testing import spin_until
+    from tracking.calibration import load_calibration
+    from tracking.node import TrackerNode
+
+    reader = BagReader(TRACKER)
+    tracker = TrackerNode(load_calibration(TRACKER_CALIBRATION), None, context=ros_context)
+    sink = Node("tracks_sink", context=ros_context)
+    got: dict[str, dict[int, tuple]] = {"head": {}, "tail": {}}
+    for name, topic in (("head", T.TRACKING_HEAD), ("tail", T.TRACKING_TAIL)):
+        sink.create_subscription(
+            PointStamped, topic,
+            lambda m, name=name: got[name].__setitem__(
+                mc.stamp_to_ns(m.header.stamp), (m.point.x, m.point.y, m.point.z)),
+            T.qos_for(topic))
+    player_node = Node("golden_player", context=ros_context)
+    executor = SingleThreadedExecutor(context=ros_context)
+    for node in (tracker, sink):
+        executor.add_node(node)
+    try:
+        player = Player(player_node, reader, [T.RUN_CONFIG, T.CAMERA_IMAGE])
+        assert spin_until(executor, lambda: all(p.get_subscription_count() > 0
+                                                for p in player.publishers.values())
+                          and sink.count_publishers(T.TRACKING_TAIL) > 0, 20.0)
+        # the latched config first, so the tracker links with the recorded wave frequency
+        cfg_time = reader.start_ns
+        for raw in reader.raw_messages(T.RUN_CONFIG):
+            player.publishers[T.RUN_CONFIG].publish(raw.data)
+            cfg_time = raw.log_time_ns
+        assert spin_until(executor, lambda: tracker.cfg.wave.frequency == 2.0, 10.0)
+        # frames one by one, each once the tracker took the previous (best-effort camera QoS)
+        pub = player.publishers[T.CAMERA_IMAGE]
+        for k, raw in enumerate(reader.raw_messages(T.CAMERA_IMAGE, start_ns=cfg_time)):
+            pub.publish(raw.data)
+            assert spin_until(executor, lambda: tracker.frames > k, 5.0), f"frame {k} lost"
+        recorded = _recorded_points(TRACKER)
+        spin_until(executor, lambda: all(len(got[n]) >= len(recorded[n]) for n in got), 5.0)
+        time.sleep(0.1)
+        executor.spin_once(timeout_sec=0.05)
+    finally:
+        for node in (tracker, sink, player_node):
+            node.destroy_node()
+        reader.close()
+    _assert_points_equal(got, recorded)

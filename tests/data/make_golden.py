@@ -13,6 +13,13 @@ golden_controller_bridge.mcap (about 3 s, default run config, < 200 kB):
     controller node (150 frames of Eq. 3 with the 0.5-cycle ramp) -> servo bridge node -> the MCU
     emulator on a pty; recorded: /sandswim/run_config, /joint_commands, /servo_frames,
     /joint_states, /diagnostics.
+
+golden_tracker.mcap (0.5 s, < 200 kB) + golden_tracker_calibration.yaml:
+    50 overhead frames (320x180 bgr8, 100 fps, noise-free so the chunk compresses) rendered by
+    sim_node.render for a 2 Hz wave -> /camera/image_raw -> tracker node; recorded:
+    /sandswim/run_config, /camera/image_raw, /tracking/head, /tracking/tail. Frames are paced
+    (each is published once the tracker and the recorder took the previous one), so the tracker
+    saw exactly the recorded frames.
 """
 from __future__ import annotations
 
@@ -89,7 +96,84 @@ def make_controller_bridge(out: Path, frames: int = 150) -> None:
         close_context(ctx)
 
 
-GOLDEN = {"controller_bridge": ("golden_controller_bridge.mcap", make_controller_bridge)}
+TRACKER_CALIBRATION = "golden_tracker_calibration.yaml"
+
+
+def tracker_config():
+    from sandswim_core.config import default_config
+
+    return default_config().with_changes(wave={"frequency": 2.0, "ramp_cycles": 0.0})
+
+
+def make_tracker(out: Path, frames: int = 50) -> None:
+    import numpy as np
+    import yaml
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+
+    from sandswim_ros import msgconv as mc
+    from sandswim_ros import topics as T
+    from sandswim_ros.bag import BagWriter
+    from sandswim_ros.bag.record import Recorder
+    from sandswim_ros.testing import close_context, new_context, spin_until
+    from sim_node.render import Camera, Renderer, RenderOptions
+    from tracking.artificial import wave_poses
+    from tracking.calibration import from_mapping
+    from tracking.node import TrackerNode
+
+    cfg = tracker_config()
+    ren = Renderer(cfg, Camera.default_for(cfg).with_resolution(320, 180),
+                   RenderOptions(seed=21, noise_sigma=0.0))
+    calib_map = ren.calibration_dict()
+    (out.parent / TRACKER_CALIBRATION).write_text(
+        "# golden_tracker.mcap's camera (made by tests/data/make_golden.py)\n"
+        + yaml.safe_dump(calib_map, sort_keys=False))
+    calib = from_mapping(calib_map)
+    times = np.arange(frames) * 0.01
+    poses = wave_poses(cfg, times, 0.06)
+    base = 1_700_000_000 * 10**9
+    ctx = new_context()
+    nodes = []
+    try:
+        camera = Node("golden_camera", context=ctx)
+        img_pub = camera.create_publisher(T.msg_class("sensor_msgs/msg/Image"), T.CAMERA_IMAGE,
+                                          T.qos_for(T.CAMERA_IMAGE))
+        cfg_pub = camera.create_publisher(T.msg_class("std_msgs/msg/String"), T.RUN_CONFIG,
+                                          T.qos_for(T.RUN_CONFIG))
+        tracker = TrackerNode(calib, None, context=ctx)
+        rec_node = Node("golden_recorder", context=ctx)
+        # one big chunk: the static bed compresses across frames
+        recorder = Recorder(rec_node, BagWriter(out, chunk_size=64 << 20, chunk_seconds=100.0),
+                            topics=[T.RUN_CONFIG, T.CAMERA_IMAGE, T.TRACKING_HEAD,
+                                    T.TRACKING_TAIL])
+        nodes = [camera, tracker, rec_node]
+        executor = SingleThreadedExecutor(context=ctx)
+        for n in nodes:
+            executor.add_node(n)
+        cfg_pub.publish(mc.string_msg(cfg.to_yaml()))
+        if not spin_until(executor, lambda: len(recorder.subscribed) == 4
+                          and img_pub.get_subscription_count() >= 2
+                          and tracker.cfg.wave.frequency == cfg.wave.frequency, 20.0):
+            raise RuntimeError("tracker/recorder did not come up")
+        stats = recorder.stats.topics
+        for k in range(frames):
+            img_pub.publish(mc.image_msg(ren.render(poses[k], times[k]), base + k * 10_000_000))
+            if not spin_until(executor, lambda: tracker.frames > k
+                              and stats[T.CAMERA_IMAGE].count > k, 5.0):
+                raise RuntimeError(f"frame {k} was lost: record again")
+        published = tracker.counts
+        want = {n: published[n]["detected"] + published[n]["predicted"] for n in ("head", "tail")}
+        spin_until(executor, lambda: stats[T.TRACKING_HEAD].count >= want["head"]
+                   and stats[T.TRACKING_TAIL].count >= want["tail"], 5.0)
+        recorder.close()
+    finally:
+        for n in nodes:
+            n.destroy_node()
+        close_context(ctx)
+
+
+GOLDEN = {"controller_bridge": ("golden_controller_bridge.mcap", make_controller_bridge),
+          "tracker": ("golden_tracker.mcap", make_tracker)}
 
 
 def main(argv=None) -> int:
