@@ -1,0 +1,86 @@
+"""``sandswim diagnose``: sim-to-real diagnosis of recorded runs (CONTRACT §8)."""
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+
+DESCRIPTION = """\
+Find what the simulator leaves out. Each BAG is one recorded run (CONTRACT §4: run config,
+/joint_commands and /tracking/head + /tracking/tail; runs at several frequencies or amplitudes of
+the same robot). Every run's commands are replayed through the nominal model (RFT by default),
+the replay is aligned with the tracked markers (rigid placement; the command delay is estimated
+first) and compared: head and tail tracks, forward speed, heading drift, head-tail distance,
+lateral amplitude and phase of each marker per harmonic (1f..3f), per cycle.
+
+Then every candidate effect (servo_speed_limit max_speed rad/s, command_latency delay s,
+backlash width rad, joint_offset joint 1..N + offset rad, tether_drag force N, friction_scale
+scale, camera_scale scale, torque_limit max_torque N m) is fitted (bounded), ranked by
+leave-one-run-out error (needs >= 2 runs; 3-4 are better) and BIC, and selected only when it
+beats the nominal model on held-out runs by a clear margin; two effects are combined when one
+is not enough.
+
+Writes DIR/report.json (CONTRACT §8), DIR/details.json (per-run observables, intervals,
+timings) and DIR/report.html with plots (tracks, lateral motion, residuals before/after).
+Exit status 0 whatever the verdict; 2 on bad input.
+"""
+
+
+def register(sub) -> None:
+    p = sub.add_parser("diagnose", help="sim-to-real diagnosis of recorded runs (report.json/html)",
+                       description=DESCRIPTION,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("bags", nargs="+", metavar="BAG", help="recorded runs (.mcap), one per run")
+    p.add_argument("--out", required=True, metavar="DIR", help="output directory (created)")
+    p.add_argument("--physics", choices=("rft", "dem"), default="rft",
+                   help="nominal model's medium physics (default rft; dem is much slower)")
+    p.add_argument("--exclude", default="", metavar="NAME,...",
+                   help="candidate effects to leave out of the library (comma-separated)")
+    p.add_argument("--no-compositions", action="store_true",
+                   help="never combine two effects")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from tqdm import tqdm
+
+    from sandswim_core.errors import UserError
+    from sandswim_ros.bag import load_run
+    from sim2real import diagnose, from_run_data, write_report
+    from sim2real.candidates import EXPLANATIONS
+
+    log = logging.getLogger("sandswim.diagnose")
+    exclude = [e.strip() for e in args.exclude.split(",") if e.strip()]
+    unknown = [e for e in exclude if e not in EXPLANATIONS]
+    if unknown:
+        raise UserError(f"--exclude: unknown effect(s) {', '.join(unknown)}; known: "
+                        f"{', '.join(EXPLANATIONS)}")
+    recs = []
+    for path in args.bags:
+        run_data = load_run(path)
+        recs.append(from_run_data(run_data))
+        log.info("loaded %s: %d commands, %d head / %d tail samples", path,
+                 run_data.commands_t.size, recs[-1].head_t.size, recs[-1].tail_t.size)
+    bar = None if args.quiet else tqdm(desc="diagnose", unit="step", file=sys.stderr)
+
+    def progress(step: str) -> None:
+        if bar is not None:
+            bar.set_postfix_str(step)
+            bar.update(1)
+
+    try:
+        dx = diagnose(recs, exclude=exclude, physics=args.physics, progress=progress,
+                      compositions=not args.no_compositions)
+    finally:
+        if bar is not None:
+            bar.close()
+    paths = write_report(dx, args.out)
+    rep = dx.report_dict()
+    verdict = ("no significant mismatch" if not rep["significant_mismatch"] else
+               "selected " + ", ".join(s["effect"] for s in rep["selected"]) if rep["selected"]
+               else "unexplained mismatch")
+    print(f"{verdict}: {paths['report']} ({dx.timings['total_s']:.1f} s, "
+          f"{dx.timings['simulations']} simulations)")
+    print(rep["explanation"])
+    return 0

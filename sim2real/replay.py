@@ -1,0 +1,190 @@
+"""Replay a recording's commands through the simulator, with or without candidate effects.
+
+The physics and the effects are the simulator's (:func:`sim_node.simulate.simulate`,
+:mod:`sim_node.effects`); this module only runs it on a recording's commands, samples the head
+and tail markers at the recording's tracking times, caches runs (fits call it many times with the
+same effects) and aligns the prediction to the measurement:
+
+* Two effects act after the physics and are applied to a cached run instead of re-simulating
+  (``fast=True``, used inside fits): ``command_latency`` is a pure time shift of the whole
+  motion (the robot starts at rest in the pose the first command holds, so a delayed run is the
+  nominal run ``delay`` s later), ``camera_scale`` scales the markers about the camera's ground
+  point. ``fast=False`` passes every effect to the simulator (final replays; the tests check
+  that both agree).
+* :func:`rigid_align`: the real robot is placed by hand, so each run's prediction is moved by
+  the rigid motion (rotation + translation in the plane) that best fits the measured markers
+  before residuals are taken. The physics is invariant under it (no walls are modelled).
+
+Times s, lengths m.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from typing import Iterable, Sequence
+
+import numpy as np
+
+from sandswim_core.constants import FRAME_PERIOD_S
+from sim_node.effects import CAMERA_GROUND_POINT, Effect
+from sim_node.simulate import simulate
+
+from .recording import Recording
+
+#: Integration step (s) for fitting: the simulator's markers move < 0.06 mm from the 1 ms
+#: default at 0.5-2 Hz (measured), far below tracking noise, at a third of the cost.
+FIT_DT = 0.004
+#: Output spacing (s) of replays; markers are interpolated from it to the tracking times.
+OUTPUT_DT = 0.005
+#: Effects applied to a cached run instead of being simulated (see module docstring).
+POST_EFFECTS = ("command_latency", "camera_scale")
+
+
+def effect_key(effects: Iterable[Effect]) -> tuple:
+    """A hashable, order-independent key of a list of effects."""
+    return tuple(sorted((e.name, tuple(sorted(e.params.items()))) for e in effects))
+
+
+@dataclass
+class Prediction:
+    """Model markers at a recording's tracking times: head (H, 2), tail (H', 2) m."""
+
+    head: np.ndarray
+    tail: np.ndarray
+
+
+@dataclass
+class _Raw:
+    t: np.ndarray
+    head: np.ndarray
+    tail: np.ndarray
+    result: object
+
+
+class Replayer:
+    """Simulates recordings' commands under effects, with a cache.
+
+    ``recordings``: the runs; ``dt`` integration step (s); ``physics`` "rft" or "dem";
+    ``sim_options``: extra keyword arguments for ``simulate``. ``n_sims`` / ``sim_wall_s``
+    count the simulator calls and their wall time.
+    """
+
+    def __init__(self, recordings: Sequence[Recording], dt: float = FIT_DT,
+                 physics: str = "rft", **sim_options):
+        self.recordings = list(recordings)
+        self.dt = dt
+        self.physics = physics
+        self.sim_options = sim_options
+        self._cache: dict[tuple, _Raw] = {}
+        self.n_sims = 0
+        self.sim_wall_s = 0.0
+
+    def raw(self, i: int, effects: Sequence[Effect] = ()) -> _Raw:
+        """The simulated run of recording ``i`` under ``effects`` (all passed to the simulator)."""
+        key = (i, effect_key(effects))
+        hit = self._cache.get(key)
+        if hit is not None:
+            return hit
+        rec = self.recordings[i]
+        t_end = max(rec.head_t[-1], rec.tail_t[-1], rec.commands_t[-1]) + FRAME_PERIOD_S
+        w0 = time.perf_counter()
+        opts = dict(self.sim_options)
+        if self.physics == "rft":
+            opts["dt"] = self.dt
+        res = simulate(rec.config, rec.commands_t, rec.commands, effects=list(effects),
+                       physics=self.physics, output_dt=OUTPUT_DT, t_end=float(t_end), **opts)
+        self.sim_wall_s += time.perf_counter() - w0
+        self.n_sims += 1
+        raw = _Raw(np.asarray(res.t), np.asarray(res.head_xy), np.asarray(res.tail_xy), res)
+        self._cache[key] = raw
+        return raw
+
+    def predict(self, i: int, effects: Sequence[Effect] = (), fast: bool = True) -> Prediction:
+        """Markers of recording ``i`` under ``effects`` at its tracking times (unaligned)."""
+        effects = list(effects)
+        if not fast:
+            raw = self.raw(i, effects)
+            return Prediction(_sample(raw, self.recordings[i].head_t, raw.head),
+                              _sample(raw, self.recordings[i].tail_t, raw.tail))
+        sim_fx = [e for e in effects if e.name not in POST_EFFECTS]
+        raw = self.raw(i, sim_fx)
+        delay = sum(float(e.params["delay"]) for e in effects if e.name == "command_latency")
+        rec = self.recordings[i]
+        head = _sample(raw, rec.head_t - delay, raw.head)
+        tail = _sample(raw, rec.tail_t - delay, raw.tail)
+        for e in effects:
+            if e.name == "camera_scale":
+                head, tail = camera_scale(head, e.params), camera_scale(tail, e.params)
+        return Prediction(head, tail)
+
+
+def _sample(raw: _Raw, t: np.ndarray, xy: np.ndarray) -> np.ndarray:
+    """Linear interpolation of a run's markers at times ``t`` (before t = 0: the start pose)."""
+    tq = np.clip(t, raw.t[0], raw.t[-1])
+    return np.stack([np.interp(tq, raw.t, xy[:, 0]), np.interp(tq, raw.t, xy[:, 1])], axis=1)
+
+
+def camera_scale(xy: np.ndarray, params) -> np.ndarray:
+    """Marker positions scaled by ``params['scale']`` about the camera ground point (m)."""
+    c = np.array([params.get("center_x", CAMERA_GROUND_POINT[0]),
+                  params.get("center_y", CAMERA_GROUND_POINT[1])])
+    return c + float(params["scale"]) * (xy - c)
+
+
+@dataclass
+class Alignment:
+    """Rigid motion applied to a prediction: rotation ``angle`` (rad) about the origin, then
+    translation ``shift`` (m)."""
+
+    angle: float
+    shift: np.ndarray
+
+    def apply(self, xy: np.ndarray) -> np.ndarray:
+        c, s = math.cos(self.angle), math.sin(self.angle)
+        return xy @ np.array([[c, s], [-s, c]]) + self.shift
+
+
+def rigid_align(pred: Prediction, head: np.ndarray, tail: np.ndarray) -> Alignment:
+    """The rotation + translation of ``pred`` that best fits the measured ``head``/``tail``
+    (least squares over all marker samples; closed form, Kabsch in the plane)."""
+    p = np.concatenate([pred.head, pred.tail])
+    q = np.concatenate([head, tail])
+    pc, qc = p.mean(axis=0), q.mean(axis=0)
+    a, b = p - pc, q - qc
+    angle = math.atan2(float(np.sum(a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0])),
+                       float(np.sum(a[:, 0] * b[:, 0] + a[:, 1] * b[:, 1])))
+    c, s = math.cos(angle), math.sin(angle)
+    rot_pc = pc @ np.array([[c, s], [-s, c]])
+    return Alignment(angle, qc - rot_pc)
+
+
+@dataclass
+class Residual:
+    """Aligned residuals of one run: head (H, 2), tail (H', 2) m (measured - model)."""
+
+    head: np.ndarray
+    tail: np.ndarray
+    alignment: Alignment
+    aligned: Prediction
+
+    @property
+    def count(self) -> int:
+        """Number of scalar residuals (2 per marker sample)."""
+        return int(self.head.size + self.tail.size)
+
+    @property
+    def sum_sq(self) -> float:
+        return float(np.sum(self.head ** 2) + np.sum(self.tail ** 2))
+
+    @property
+    def mean_sq(self) -> float:
+        """Mean squared residual per coordinate (m^2)."""
+        return self.sum_sq / self.count
+
+
+def residual(rec: Recording, pred: Prediction, align: bool = True) -> Residual:
+    """Measured minus predicted markers after rigid alignment of the prediction."""
+    al = rigid_align(pred, rec.head, rec.tail) if align else Alignment(0.0, np.zeros(2))
+    ph, pt = al.apply(pred.head), al.apply(pred.tail)
+    return Residual(rec.head - ph, rec.tail - pt, al, Prediction(ph, pt))

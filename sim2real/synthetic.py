@@ -1,0 +1,59 @@
+"""Synthetic "real" recordings (sim-to-sim): the simulator with a known effect plus tracking noise.
+
+Used by the tests, ``bench/confusion.py`` and ``bench/diagnose_speed.py``: the recording is made
+at the simulator's default fidelity (1 ms step), tracked at the camera rate, with Gaussian
+tracking noise added; optionally a disturbance the effect library does not know (a sinusoidal
+lateral wobble of the tracked markers) to check that the diagnosis says "unexplained".
+"""
+from __future__ import annotations
+
+from typing import Iterable, Sequence
+
+import numpy as np
+
+from sandswim_core.config import RunConfig, default_config
+from sim_node.effects import Effect
+from sim_node.runs import run_duration, wave_commands
+from sim_node.simulate import simulate
+
+from .recording import Recording
+
+
+def wobble(t: np.ndarray, amplitude: float, frequency: float, heading: float = 0.0) -> np.ndarray:
+    """A lateral sinusoidal disturbance (T, 2) m: ``amplitude`` m at ``frequency`` Hz across
+    the swimming direction ``heading`` (rad)."""
+    a = amplitude * np.sin(2 * np.pi * frequency * t)
+    return np.stack([-np.sin(heading) * a, np.cos(heading) * a], axis=1)
+
+
+def make_recording(frequency: float, cycles: int = 3, effects: Iterable[Effect] = (),
+                   noise: float = 0.0005, seed: int = 0, cfg: RunConfig | None = None,
+                   wobble_amplitude: float = 0.0, wobble_frequency: float = 0.37,
+                   name: str | None = None) -> Recording:
+    """A recording of the wave at ``frequency`` Hz for the ramp + ``cycles`` cycles, simulated
+    with ``effects`` (sim_node effects), tracked at ``camera.fps`` with Gaussian noise of
+    ``noise`` m (per coordinate), plus an optional lateral wobble (m, Hz)."""
+    cfg = (cfg or default_config()).with_changes(wave={"frequency": float(frequency)})
+    duration = run_duration(cfg, frequency, cycles)
+    ct, cm = wave_commands(cfg, frequency, duration)
+    res = simulate(cfg, ct, cm, effects=list(effects), output_dt=1.0 / cfg.camera.fps,
+                   t_end=duration)
+    rng = np.random.default_rng(seed)
+    head = res.head_xy + rng.normal(0.0, noise, res.head_xy.shape)
+    tail = res.tail_xy + rng.normal(0.0, noise, res.tail_xy.shape)
+    if wobble_amplitude:
+        w = wobble(res.t, wobble_amplitude, wobble_frequency, cfg.robot.start.heading)
+        head, tail = head + w, tail + w
+    label = name or f"f{frequency:g}Hz"
+    return Recording(label, cfg, ct, cm, res.t, head, res.t.copy(), tail,
+                     meta={"frequency": float(frequency),
+                           "truth": [e.to_dict() for e in effects]})
+
+
+def make_recordings(frequencies: Sequence[float] = (1.0, 1.5, 2.0), cycles: int = 3,
+                    effects: Iterable[Effect] = (), noise: float = 0.0005, seed: int = 0,
+                    **kw) -> list[Recording]:
+    """One recording per frequency (different noise seeds)."""
+    effects = list(effects)
+    return [make_recording(f, cycles, effects, noise, seed * 1000 + k, **kw)
+            for k, f in enumerate(frequencies)]
