@@ -5,6 +5,7 @@ recordings of the real nodes. Replaying the recorded inputs through today's code
 the recorded outputs:
 
 * controller: Eq. 3 with the ramp, from the run config in the bag, at the recorded frame stamps
+  (core) and from a live controller node started with that config
   -> the recorded /joint_commands, to 1e-12 rad (deterministic code; only float rounding allowed);
 * servo bridge: calibration of the recorded config applied to the recorded commands -> every
   recorded /servo_frames pulse vector exactly (integer us), in command order (>= 80 % of the
@@ -260,3 +261,38 @@ def test_live_tracker_replay_matches_recorded_tracks(ros_context):
             node.destroy_node()
         reader.close()
     _assert_points_equal(got, recorded)
+
+
+@pytest.mark.ros
+def test_live_controller_matches_recorded_commands(run, ros_context):
+    """A controller node started with the bag's run config publishes the recorded commands
+    again, frame for frame (positions exact to 1e-12 rad, stamps 20 ms apart)."""
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+    from sensor_msgs.msg import JointState
+
+    from controller.node import ControllerNode
+    from sandswim_ros import msgconv as mc
+    from sandswim_ros import topics as T
+    from sandswim_ros.testing import spin_until
+
+    got = []
+    sink = Node("commands_sink", context=ros_context)
+    sink.create_subscription(JointState, T.JOINT_COMMANDS,
+                             lambda m: got.append((mc.stamp_to_ns(m.header.stamp),
+                                                   list(m.name), np.array(m.position))),
+                             T.qos_for(T.JOINT_COMMANDS))
+    controller = ControllerNode(run.config, max_frames=len(run.commands), wait_for_subscribers=1,
+                                context=ros_context)
+    executor = SingleThreadedExecutor(context=ros_context)
+    for node in (sink, controller):
+        executor.add_node(node)
+    try:
+        assert spin_until(executor, lambda: len(got) >= len(run.commands), 20.0)
+    finally:
+        for node in (controller, sink):
+            node.destroy_node()
+    stamps = np.array([g[0] for g in got], dtype=np.int64)
+    np.testing.assert_array_equal(np.diff(stamps), 20_000_000)
+    assert all(g[1] == run.joint_names for g in got)
+    np.testing.assert_allclose(np.array([g[2] for g in got]), run.commands, rtol=0, atol=1e-12)
