@@ -133,3 +133,41 @@ def test_repair_in_place_keeps_original(tmp_path, good_bag):
 def test_repair_of_complete_file_loses_nothing(tmp_path, good_bag):
     report = repair(good_bag, tmp_path / "copy.mcap")
     assert report.complete and report.messages == 200 and report.lost_bytes == 0
+
+
+@pytest.mark.parametrize("content", [b"", b"not a bag at all, just text\n" * 50])
+def test_play_refuses_empty_and_garbage(tmp_path, content):
+    path = tmp_path / "bad.mcap"
+    path.write_bytes(content)
+    res = subprocess.run([SANDSWIM, "play", str(path)], capture_output=True, text=True)
+    assert res.returncode == 2 and res.stderr.startswith("sandswim: error: ")
+    assert "Traceback" not in res.stderr and res.stderr.strip().count("\n") == 0
+
+
+def test_complete_file_without_summary_is_read_by_scanning(tmp_path):
+    """A finished MCAP file without summary section (some writers omit it) is still readable."""
+    from mcap.writer import IndexType, Writer
+
+    from sandswim_ros.bag.qos import dump_profiles
+    from sandswim_ros.bag.schema import message_definition
+    from sandswim_ros.topics import RELIABLE
+
+    src = tmp_path / "indexed.mcap"
+    _write(src, frames=20)
+    path = tmp_path / "no_summary.mcap"
+    with open(path, "wb") as f:
+        w = Writer(f, use_chunking=False, use_summary_offsets=False, use_statistics=False,
+                   repeat_channels=False, repeat_schemas=False, index_types=IndexType(0))
+        w.start(profile="ros2", library="test")
+        sid = w.register_schema("sensor_msgs/msg/JointState", "ros2msg",
+                                message_definition("sensor_msgs/msg/JointState").encode())
+        cid = w.register_channel(T.JOINT_COMMANDS, "cdr", sid,
+                                 {"offered_qos_profiles": dump_profiles([RELIABLE])})
+        for raw in BagReader(src).raw_messages():
+            w.add_message(cid, raw.log_time_ns, raw.data, raw.publish_time_ns)
+        w.finish()
+    reader = BagReader(path)
+    assert reader.topics() == {T.JOINT_COMMANDS: ("sensor_msgs/msg/JointState", 20)}
+    assert reader.duration_s == pytest.approx(0.38)
+    res = _info(path)
+    assert res.returncode == 0 and "/joint_commands" in res.stdout
