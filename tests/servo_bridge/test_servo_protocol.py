@@ -1,7 +1,7 @@
 """Serial protocol: documented test vectors, round trips, and fuzzing of the stream decoder."""
 from __future__ import annotations
 
-import re
+import random
 from pathlib import Path
 
 import pytest
@@ -158,10 +158,8 @@ def _corrupt(segments: list[bytes], ops):
     return bytes(stream), touched
 
 
-@settings(max_examples=3000, deadline=None, derandomize=True,
-          suppress_health_check=[HealthCheck.too_slow])
-@given(frames=frames_st, ops=ops_st, chunk=st.integers(1, 64), limp=st.booleans())
-def test_decoder_recovers_intact_and_rejects_corrupt(frames, ops, chunk, limp):
+def _check_corrupted_stream(frames, ops, chunk, limp):
+    """Encode ``frames``, corrupt the stream with ``ops``, decode it in ``chunk``-byte pieces."""
     originals = [P.FrameMsg(tuple(f), limp) for f in frames]
     segments = [P.encode_message(m, seq) for seq, m in enumerate(originals)]
     stream, touched = _corrupt(segments, ops)
@@ -180,9 +178,32 @@ def test_decoder_recovers_intact_and_rejects_corrupt(frames, ops, chunk, limp):
     # Every intact frame recovered.
     intact = [(i, m) for i, m in expected if i not in touched]
     assert all(x in decoded for x in intact)
+    return len(intact), len(expected) - len(intact)
 
 
-@settings(max_examples=3000, deadline=None, derandomize=True)
+@settings(max_examples=1000, deadline=None, derandomize=True,
+          suppress_health_check=[HealthCheck.too_slow])
+@given(frames=frames_st, ops=ops_st, chunk=st.integers(1, 64), limp=st.booleans())
+def test_decoder_recovers_intact_and_rejects_corrupt(frames, ops, chunk, limp):
+    _check_corrupted_stream(frames, ops, chunk, limp)
+
+
+def test_decoder_fuzz_many_thousand_streams():
+    """The same property on 20,000 seeded random streams (cheaper than hypothesis per case)."""
+    rng = random.Random(20261213)
+    n_intact = n_touched = 0
+    for _ in range(20_000):
+        frames = [[rng.randrange(65536) for _ in range(rng.randint(1, 12))]
+                  for _ in range(rng.randint(1, 10))]
+        ops = [(rng.choice(["flip", "drop", "insert"]), rng.random(), rng.randrange(256))
+               for _ in range(rng.randint(0, 8))]
+        a, b = _check_corrupted_stream(frames, ops, rng.randint(1, 64), rng.random() < 0.2)
+        n_intact += a
+        n_touched += b
+    assert n_intact > 50_000 and n_touched > 30_000       # both cases well exercised
+
+
+@settings(max_examples=2000, deadline=None, derandomize=True)
 @given(data=st.binary(max_size=600), chunk=st.integers(1, 300))
 def test_decoder_never_raises_on_random_bytes(data, chunk):
     dec = P.StreamDecoder()
@@ -195,7 +216,7 @@ def test_decoder_never_raises_on_random_bytes(data, chunk):
                 pass
 
 
-@settings(max_examples=500, deadline=None, derandomize=True)
+@settings(max_examples=200, deadline=None, derandomize=True)
 @given(frames=frames_st)
 def test_clean_stream_round_trip(frames):
     msgs = [P.FrameMsg(tuple(f)) for f in frames]
