@@ -13,7 +13,15 @@ FRAME it accepts). Busy-loop processes load every other core. Prints:
 * command-to-bytes latency: from ``bridge.command()`` to the write of the FRAME carrying it.
   With a fixed 20 ms heartbeat this is 0..20 ms by design (the MCU latches frames on its own
   20 ms period anyway); its spread shows the scheduling delay on top.
-* frames lost / corrupted on the way (sequence gaps, CRC errors at the emulator).
+* frames lost / corrupted on the way (sequence gaps, CRC errors at the emulator);
+* the bare pty transport's own jitter (``--floor-s``): a real-time writer and reader with no
+  bridge at all. A pty delivers bytes through a kernel worker thread of normal priority, so on a
+  heavily loaded machine the receiver side shows milliseconds of jitter that no sender can
+  remove; a pipe under the same load stays near 0.1 ms.
+
+The heartbeat thread and the emulator run SCHED_FIFO (``--realtime-priority``, needs root or
+CAP_SYS_NICE), and so does every other thread of the bridge process: a real-time thread that
+needs the GIL from a preempted normal thread waits for it (priority inversion).
 """
 from __future__ import annotations
 
@@ -22,6 +30,7 @@ import json
 import math
 import multiprocessing as mp
 import os
+import select
 import sys
 import threading
 import time
@@ -61,6 +70,51 @@ def _mcu(conn, priority: int) -> None:
     emu.close()
 
 
+def _raw_reader(fd: int, n: int, priority: int, conn) -> None:
+    from servo_bridge.bridge import set_realtime
+
+    set_realtime(priority)
+    ts = []
+    while len(ts) < n:
+        select.select([fd], [], [])
+        os.read(fd, 4096)
+        ts.append(time.monotonic_ns())
+    conn.send(ts)
+
+
+def transport_floor(seconds: float, priority: int, ctx) -> dict:
+    """The pty alone: a real-time writer every 20 ms -> a real-time reader in another process.
+
+    What the pty path itself adds under the same load (its bytes pass through a kernel worker
+    thread at normal priority), to tell the bridge's jitter from the transport's.
+    """
+    import pty
+    import tty
+
+    from servo_bridge.bridge import set_realtime
+
+    master, slave = pty.openpty()
+    tty.setraw(slave)
+    n = max(10, int(seconds * 50))
+    parent, child = ctx.Pipe()
+    reader = ctx.Process(target=_raw_reader, args=(master, n, priority, child), daemon=True)
+    reader.start()
+    set_realtime(priority)
+    t0 = time.monotonic_ns() + 100_000_000
+    for k in range(n):
+        deadline = t0 + k * FRAME_NS
+        while deadline - time.monotonic_ns() > 300_000:
+            time.sleep(0.0002)
+        while time.monotonic_ns() < deadline:
+            pass
+        os.write(slave, b"\x01" * 23 + b"\x00")
+    ts = np.array(parent.recv(), dtype=np.int64)
+    reader.join(timeout=5)
+    os.close(master)
+    os.close(slave)
+    return {"receiver": _period_stats(ts)}
+
+
 def _pct(a: np.ndarray) -> dict:
     if a.size == 0:
         return {"n": 0}
@@ -85,6 +139,8 @@ def main(argv=None) -> int:
     ap.add_argument("--realtime-priority", type=int, default=50, metavar="P",
                     help="SCHED_FIFO priority of the heartbeat thread and the emulator process "
                          "(1..99, needs root/CAP_SYS_NICE; 0 = normal scheduling); default 50")
+    ap.add_argument("--floor-s", type=float, default=20.0, metavar="S",
+                    help="first measure the bare pty transport for S seconds (0 = skip), default 20")
     ap.add_argument("--json", metavar="FILE", help="also write the figures as JSON")
     args = ap.parse_args(argv)
     if not args.duration > 0:
@@ -105,6 +161,9 @@ def main(argv=None) -> int:
     burners = [ctx.Process(target=_burn, daemon=True) for _ in range(n_load)]
     for b in burners:
         b.start()
+    # fork: the reader must inherit the pty's file descriptor
+    floor = (transport_floor(args.floor_s, args.realtime_priority, mp.get_context("fork"))
+             if args.floor_s > 0 else None)
     parent, child = ctx.Pipe()
     mcu = ctx.Process(target=_mcu, args=(child, args.realtime_priority), daemon=True)
     mcu.start()
@@ -171,7 +230,7 @@ def main(argv=None) -> int:
         "loadavg_at_start": load_avg, "frames_sent": int(sent.size),
         "frames_received": int(arrive.size), "heartbeat_overruns": hb.overruns,
         "sender": _period_stats(sent), "receiver": _period_stats(arrive),
-        "command_to_bytes_ms": _pct(lat_ms),
+        "command_to_bytes_ms": _pct(lat_ms), "pty_transport_floor": floor,
         "link_errors": {k: rx[k] for k in ("crc_errors", "framing_errors", "rejected", "seq_gaps")},
     }
     s, r = result["sender"], result["receiver"]
@@ -186,6 +245,10 @@ def main(argv=None) -> int:
               f"min {p['min']:.3f} | |error| p99 {e['p99']:.3f}  max {e['max']:.3f}")
     c = result["command_to_bytes_ms"]
     print(f"command-to-bytes latency ms: p50 {c['p50']:.3f}  p99 {c['p99']:.3f}  max {c['max']:.3f}")
+    if floor is not None:
+        e = floor["receiver"]["abs_error_ms"]
+        print(f"bare pty transport (real-time writer -> reader, {args.floor_s:g} s, same load): "
+              f"|period error| p99 {e['p99']:.3f}  max {e['max']:.3f} ms")
     ok = r["abs_error_ms"]["p99"] < 0.5
     print(f"target p99 period error < 0.5 ms at the receiver: {'met' if ok else 'NOT met'}")
     if args.json:

@@ -39,6 +39,7 @@ class Harness:
         self.executor.add_node(self.node)
         self.executor.add_node(bridge_node)
         self.angles = np.zeros(6)
+        self.commanding = True
         self._next_cmd = 0.0
 
     def _diag(self, msg):
@@ -57,7 +58,7 @@ class Harness:
     def spin_until(self, cond, timeout):
         end = time.monotonic() + timeout
         while time.monotonic() < end:
-            if time.monotonic() >= self._next_cmd:          # the controller's 50 Hz stream
+            if self.commanding and time.monotonic() >= self._next_cmd:   # the controller's 50 Hz
                 self.command()
                 self._next_cmd = time.monotonic() + 0.02
             if cond():
@@ -72,7 +73,8 @@ def test_node_commands_clamps_link_loss_and_recovery(ros_context, tmp_path):
 
     outputs = []
     emu = McuEmulator(None, CFG, on_output=outputs.append, link_path=str(tmp_path / "mcu")).start()
-    node = ServoBridgeNode(CFG, port=emu.link_path, context=ros_context, stale_after_s=1.0,
+    node = ServoBridgeNode(CFG, port=emu.link_path, context=ros_context, stale_after_s=0.5,
+                           failsafe="neutral",
                            watchdog_ms=100, mcu_failsafe="neutral", reply_timeout_s=0.2,
                            reconnect_s=0.05)
     h = Harness(ros_context, node)
@@ -118,6 +120,14 @@ def test_node_commands_clamps_link_loss_and_recovery(ros_context, tmp_path):
             h.diags[-3:]
         assert h.spin_until(lambda: outputs[-1].pulses_us == want, 2)
         assert h.diags[-1][2]["connects"] == "2" and h.diags[-1][2]["link_losses"] == "1"
+
+        # The controller stops: after stale_after_s the host fail-safe (neutral) and a WARN.
+        h.commanding = False
+        t0 = time.monotonic()
+        assert h.spin_until(lambda: h.frames[-1] == (1500,) * 6, 2)
+        assert 0.45 < time.monotonic() - t0 < 1.0
+        assert h.spin_until(lambda: h.diags[-1][0] == WARN and "fail-safe neutral" in h.diags[-1][1], 2)
+        assert h.diags[-1][2]["stale_command"] == "True"
     finally:
         node.destroy_node()
         h.node.destroy_node()
