@@ -148,3 +148,30 @@ def test_bridge_host_failsafe_after_stale_commands():
         last = wire.core.latest_frame
         assert last.limp == (failsafe == "limp")
         t[0] = 0
+
+
+def test_twelve_servos_on_two_counters():
+    from sandswim_core.config import from_mapping
+
+    cfg = from_mapping({"robot": {"segments": 13}, "wave": {"motors": 12}})
+    cal = ServoCalibration.from_config(cfg)
+    layout = layout_from_config(cfg)
+    assert layout.counter_channels == (6, 6)
+    core = McuCore()
+    core.receive(P.encode_message(make_config_msg(cal, layout, 100, "limp"), 0), 0)
+    pulses = [600 + 150 * i for i in range(12)]
+    st = statuses(core.receive(P.encode_frame(1, pulses), 0))[-1]
+    assert st.frames_ok == 1 and st.rejected == 0
+    out, _ = core.period(MS)
+    a, b = out.schedule.counters
+    assert a.joints == tuple(range(1, 7)) and b.joints == tuple(range(7, 13))
+    assert pulses_from_edges(a.clock_edges_us, a.reset_us) + \
+        pulses_from_edges(b.clock_edges_us, b.reset_us) == pulses
+    # The MCU checks capacity itself: 9 channels on one counter fit only with short pulses.
+    core = McuCore()
+    tight = P.ConfigMsg(100, P.Failsafe.LIMP, 3000, 600, 2400, (9, 3), (1500,) * 12)
+    core.receive(P.encode_message(tight, 0), 0)
+    st = statuses(core.receive(P.encode_frame(1, [1500] * 12), 0))[-1]
+    assert st.frames_ok == 1 and st.rejected == 0              # 9 x 1500 + 3000 <= 20000
+    st = statuses(core.receive(P.encode_frame(2, [2400] * 12), 0))[-1]
+    assert st.frames_ok == 1 and st.rejected == 1              # 9 x 2400 > 20000 - 3000

@@ -59,18 +59,25 @@ def test_round_trip_every_frame_and_pulse_exact(emulator):
     bridge.command(rng.uniform(-1.7, 1.7, 6))
     hb = Heartbeat(bridge, on_tick=record)
     hb.start()
+    def angles():                                        # beyond the limits, and NaN/inf too
+        a = rng.uniform(-1.7, 1.7, 6)
+        if rng.random() < 0.15:
+            a[rng.integers(6)] = rng.choice([np.nan, np.inf, -np.inf, 1e300])
+        return a
+
     t_end = time.monotonic() + 1.5
     while time.monotonic() < t_end:                      # commands at ~200 Hz, frames at 50 Hz
-        bridge.command(rng.uniform(-1.7, 1.7, 6))
+        bridge.command(angles())
         time.sleep(0.005)
     hb.stop()
     for _ in range(500):                                 # and a fast burst, back to back
-        bridge.command(rng.uniform(-1.7, 1.7, 6))
+        bridge.command(angles())
         record(bridge.tick())
         time.sleep(0.0003)
     assert wait_for(lambda: len(emulator.core.frame_log) >= len(sent))
     got = [(seq, None if limp else pulses) for seq, pulses, limp, _ in emulator.core.frame_log]
     assert got == sent and len(sent) > 560
+    assert all(p is None or (min(p) >= 600 and max(p) <= 2400) for _, p in sent)
     assert link.stats.short_writes == 0
     bridge.poll()
     st = bridge.stats()
