@@ -54,6 +54,11 @@ def run(args) -> int:
             rec.update(clock_edges_us=d["clock_edges_us"], reset_us=d["reset_us"])
         print(json.dumps(rec), flush=True)
 
+    import signal
+    import threading
+
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda signum, frame: stop.set())   # clean exit, link removed
     emu = McuEmulator(None, cfg, on_output=on_output, link_path=args.link)
     print(emu.path, flush=True)
     if args.link:
@@ -61,8 +66,8 @@ def run(args) -> int:
     emu.start()
     t_end = None if args.duration is None else time.monotonic() + args.duration
     try:
-        while t_end is None or time.monotonic() < t_end:
-            time.sleep(min(1.0, max(0.0, (t_end or float("inf")) - time.monotonic())))
+        while (t_end is None or time.monotonic() < t_end) and not stop.is_set():
+            stop.wait(min(1.0, max(0.0, (t_end or float("inf")) - time.monotonic())))
             if not args.quiet:
                 st = emu.core.status()
                 last = emu.core.latest_frame
