@@ -47,7 +47,10 @@ class TrackerParams:
         cap = self.max_gap_cycles / frequency
         return min(self.max_predict_s, cap), min(self.max_gap_s, cap)
     max_speed: float = 1.5           # fastest credible marker speed (sets search windows)
-    colour_tol: float = 70.0         # max BGR distance from the learned marker colour
+    #: Max distance between unit BGR vectors (chromaticity, so light changes do not matter)
+    #: of a candidate and the learned marker colour, and the accepted brightness ratio.
+    colour_tol: float = 0.10
+    brightness_range: tuple[float, float] = (0.5, 2.0)
     area_range: tuple[float, float] = (0.7, 1.4)  # accepted blob size / learned size
     learn_frames: int = 15           # detections used to learn each marker's colour
     global_every: int = 2            # frames between whole-frame searches while a marker is lost
@@ -135,7 +138,13 @@ class FrameTracker:
         if c.score < self.params.min_score:
             return False
         if st.colour is not None and st.n_det >= 3:
-            if float(np.linalg.norm(c.colour - st.colour)) > self.params.colour_tol:
+            nc, ns = float(np.linalg.norm(c.colour)), float(np.linalg.norm(st.colour))
+            if nc <= 0 or ns <= 0:
+                return False
+            if float(np.linalg.norm(c.colour / nc - st.colour / ns)) > self.params.colour_tol:
+                return False
+            lo, hi = self.params.brightness_range
+            if not lo <= nc / ns <= hi:
                 return False
         if st.area is not None and st.n_det >= 3:
             lo, hi = self.params.area_range
