@@ -23,7 +23,7 @@ EFUSE   ?= 0xFD
 
 SRC     := src/main.c src/output.c src/uart.c
 HDR     := $(wildcard src/*.h)
-CFLAGS  := -mmcu=$(MCU) -DF_CPU=$(F_CPU) -Os -std=gnu11 -Wall -Wextra -Werror \
+CFLAGS  := -mmcu=$(MCU) -DF_CPU=$(F_CPU) $(EXTRA_CFLAGS) -Os -std=gnu11 -Wall -Wextra -Werror \
            -ffunction-sections -fdata-sections -Wl,--gc-sections
 SIMAVR_CFLAGS := $(shell pkg-config --cflags simavr 2>/dev/null || echo -I/usr/include/simavr)
 SIMAVR_LIBS   := $(shell pkg-config --libs simavr 2>/dev/null || echo -lsimavr) -lelf

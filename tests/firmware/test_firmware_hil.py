@@ -335,24 +335,68 @@ def test_watchdog_failsafe(firmware, tmp_path, failsafe):
 # --------------------------------------------------------------------------------------------
 # Several counters
 # --------------------------------------------------------------------------------------------
-def test_two_counters_twelve_channels(firmware, tmp_path):
-    layout = plan_layout(12, 2400)
-    assert layout.counter_channels == (6, 6)
-    rng = np.random.default_rng(4)
-    frames = [tuple(int(x) for x in rng.integers(600, 2401, 12)) for _ in range(40)]
-    writes = [(5_000, P.encode_message(config_msg(P.Failsafe.HOLD, 100, (1500,) * 12, (6, 6)), 0))]
-    writes += [(13_000 + 20_000 * k, P.encode_frame(k + 1, f)) for k, f in enumerate(frames)]
-    run = H.run(firmware, writes, 13 + 20 * len(frames) + 5, tmp_path)
+@pytest.mark.parametrize("n, max_us, counters", [(12, 2400, None), (30, 1800, 4)])
+def test_several_counters(firmware, tmp_path, n, max_us, counters):
+    """Counters run their schedules in parallel from one period start, each on its own lines."""
+    layout = plan_layout(n, max_us, counters=counters)
+    assert layout.n_counters == (counters or 2)
+    rng = np.random.default_rng(n)
+    frames = [tuple(int(x) for x in rng.integers(600, max_us + 1, n)) for _ in range(40)]
+    cfg = config_msg(P.Failsafe.HOLD, 100, (1200,) * n, layout.counter_channels, 600, max_us)
+    writes = [(5_000, P.encode_message(cfg, 0))]
+    writes += [(8_000 + 20_000 * k, P.encode_frame(k + 1, f)) for k, f in enumerate(frames)]
+    run = H.run(firmware, writes, 8 + 20 * len(frames) + 25, tmp_path)
     f_cyc = [c for c, p in arrivals(run) if p.type == P.MsgType.FRAME]
     assert len(f_cyc) == len(frames)
-    c0, c1 = H.counter_pulses(run, 0), H.counter_pulses(run, 1)
-    assert len(c0) == len(c1) >= len(frames)
-    for p0, p1 in zip(c0, c1):
-        latch = p0.start - LATCH_CYC
+    # reply latency: last byte of a FRAME handed to the UART -> first byte of its STATUS
+    tx_c = np.array([c for c, _ in run.tx])
+    lat = [H.us(tx_c[np.searchsorted(tx_c, c)] - c) for c in f_cyc]
+    assert max(lat) < 3_000
+    print(f"{layout.counter_channels}: STATUS reply starts {min(lat):.0f}..{max(lat):.0f} us "
+          "after the FRAME's last byte")
+    per_counter = [H.counter_pulses(run, c) for c in range(layout.n_counters)]
+    assert len({len(x) for x in per_counter}) == 1 and len(per_counter[0]) >= len(frames)
+    worst = 0.0
+    for ps in zip(*per_counter):
+        latch = ps[0].start - LATCH_CYC
         k = int(np.searchsorted(f_cyc, latch)) - 1
         assert latch - f_cyc[k] > SURE_CYC                          # no race in this timing
         sched = schedule_frame(frames[k], layout)
-        assert abs(p0.start - p1.start) <= H.CYCLES_PER_US        # same period start
-        for p, cs in ((p0, sched.counters[0]), (p1, sched.counters[1])):
-            assert np.max(np.abs(widths_us(p) - cs.pulses_us)) <= TOL_US
+        for p, cs in zip(ps, sched.counters):
+            assert abs(p.start - ps[0].start) <= H.CYCLES_PER_US    # same period start
+            err = np.max(np.abs(widths_us(p) - cs.pulses_us))
+            assert err <= TOL_US
             assert abs(H.us(p.ends[-1] - p.start) - cs.reset_us) <= TOL_US
+            worst = max(worst, err)
+    print(f"{layout.counter_channels}: worst pulse error {worst:.3f} us")
+
+
+def test_counters_with_nearly_coincident_edges(firmware, tmp_path):
+    """Worst case for one CPU driving four counters: single edges of different counters 1..11 us
+    apart (counter c's edge c lies d us after counter 0's; edge 5 of counters 1..3 at d, 2d, 3d)."""
+    layout = CounterLayout((9, 9, 9, 9), 1400, 3000, 20000)
+    frames = []
+    for d in (1, 2, 3, 4, 5, 6, 7, 11):
+        pulses = [1000] * 9
+        for c in (1, 2, 3):
+            e = [0] + [1000 * j + 400 for j in range(1, 10)]
+            e[c] = 1000 * c + d
+            e[5] = 5000 + c * d
+            pulses += list(np.diff(e))
+        frames.append(tuple(int(p) for p in pulses))
+    cfg = config_msg(P.Failsafe.HOLD, 1000, (1000,) * 36, layout.counter_channels, 600, 1400)
+    writes = [(5_000, P.encode_message(cfg, 0))]
+    writes += [(8_000 + 60_000 * k, P.encode_frame(k + 1, f)) for k, f in enumerate(frames)]
+    run = H.run(firmware, writes, 8 + 60 * len(frames), tmp_path)
+    f_cyc = [c for c, p in arrivals(run) if p.type == P.MsgType.FRAME]
+    per_counter = [H.counter_pulses(run, c) for c in range(4)]
+    worst = 0.0
+    for ps in zip(*per_counter):
+        k = int(np.searchsorted(f_cyc, ps[0].start - LATCH_CYC)) - 1
+        sched = schedule_frame(frames[k], layout)
+        for p, cs in zip(ps, sched.counters):
+            err = float(np.max(np.abs(widths_us(p) - cs.pulses_us)))
+            assert err <= TOL_US, (k, cs.pulses_us, widths_us(p))
+            worst = max(worst, err)
+    assert len(per_counter[0]) >= 2 * len(frames)
+    print(f"edges 1..11 us apart on 4 counters: worst pulse error {worst:.3f} us")

@@ -9,9 +9,9 @@
  * power-up; lines in time order; '#' starts a comment). The bytes go onto the serial line one
  * byte time (10 bits at --baud) apart, a write that starts before the previous one ended waits
  * for it, exactly like a UART transmitter.
- * PINS.csv: "cycle,signal,value" for every change of CLK0..CLK3 (PD4..PD7), RST0..RST3
- * (PB0..PB3) and LED (PB5); the initial levels are written at cycle 0 after the firmware ran its
- * first instructions. TX.csv / RX.csv: "cycle,byte" for each byte the MCU sent / was given.
+ * PINS.csv: "cycle,signal,value" for every change of the counters' CLOCK and RESET lines
+ * (CLK0 PB1, RST0 PB2, CLK1 PD6, RST1 PD7, CLK2 PD4, RST2 PD5, CLK3 PB0, RST3 PB3; the pin map of
+ * src/board.h) and LED (PB5); each signal's first row is its level when first driven. TX.csv / RX.csv: "cycle,byte" for each byte the MCU sent / was given.
  * cycle = CPU cycles since power-up (62.5 ns each at 16 MHz).
  */
 #include <errno.h>
@@ -40,9 +40,10 @@ static FILE *pins_f, *tx_f, *rx_f;
 static avr_irq_t *uart_in;
 
 static const struct { char port; int bit; const char *name; } SIGNALS[] = {
-    {'D', 4, "CLK0"}, {'D', 5, "CLK1"}, {'D', 6, "CLK2"}, {'D', 7, "CLK3"},
-    {'B', 0, "RST0"}, {'B', 1, "RST1"}, {'B', 2, "RST2"}, {'B', 3, "RST3"},
+    {'B', 1, "CLK0"}, {'B', 2, "RST0"}, {'D', 6, "CLK1"}, {'D', 7, "RST1"},
+    {'D', 4, "CLK2"}, {'D', 5, "RST2"}, {'B', 0, "CLK3"}, {'B', 3, "RST3"},
     {'B', 5, "LED"},
+    {'D', 2, "PD2"},      /* spare pin: a debug build may toggle it to time code sections */
 };
 #define N_SIGNALS (sizeof SIGNALS / sizeof SIGNALS[0])
 static int level[N_SIGNALS];

@@ -1,23 +1,28 @@
 /*
  * Board and timing constants of the servo-bridge firmware (ATmega328P, 16 MHz, Arduino Uno/Nano).
  *
- * Pin map (docs/flashing.md):
- *   counter c (0..3) CLOCK (CD4017 pin 14) = PD(4+c) = Arduino D4, D5, D6, D7
- *   counter c (0..3) RESET (CD4017 pin 15) = PB(c)   = Arduino D8, D9, D10, D11
- *   status LED (on while pulses are generated) = PB5 = Arduino D13
- *   UART: PD0 = RX (D0), PD1 = TX (D1), 115200 8N1
- * One output event writes the clock nibble (PORTD 7..4) and the reset nibble (PORTB 3..0) together,
- * so one byte per event holds all eight output pins: bits 7..4 clocks 3..0, bits 3..0 resets 3..0.
+ * Pin map (docs/wiring.md section 1; counters 3 and 4 added here):
+ *   counter 0 (joints 1..)  CLOCK PB1 = D9,  RESET PB2 = D10
+ *   counter 1               CLOCK PD6 = D6,  RESET PD7 = D7
+ *   counter 2               CLOCK PD4 = D4,  RESET PD5 = D5
+ *   counter 3               CLOCK PB0 = D8,  RESET PB3 = D11
+ *   status LED (on while pulses are generated) PB5 = D13; UART PD0 = RX (D0), PD1 = TX (D1)
+ * All eight output pins are PB0..PB3 and PD4..PD7, so one byte holds them all ("packed pins":
+ * bits 3..0 = PORTB 3..0, bits 7..4 = PORTD 7..4) and one output event writes both ports.
  */
 #ifndef BOARD_H
 #define BOARD_H
+#include <stdint.h>
 
-#define CLOCK_MASK_D   0xF0u          /* PD4..PD7 */
-#define RESET_MASK_B   0x0Fu          /* PB0..PB3 */
+#define PORTB_PINS     0x0Fu          /* PB0..PB3 */
+#define PORTD_PINS     0xF0u          /* PD4..PD7 */
 #define LED_BIT_B      (1u << 5)      /* PB5 */
 #define PORTD_KEEP     0x01u          /* PD0 (RX) pull-up on; PD1 (TX) is driven by the UART */
-#define PIN_CLOCK(c)   (0x10u << (c))
-#define PIN_RESET(c)   (0x01u << (c))
+/* packed-pin bit of counter c's CLOCK and RESET line */
+#define PIN_CLOCK(c)   ((uint8_t)((0x01104002uL >> (8u * (c))) & 0xFFu))  /* 02 40 10 01 */
+#define PIN_RESET(c)   ((uint8_t)((0x08208004uL >> (8u * (c))) & 0xFFu))  /* 04 80 20 08 */
+#define ALL_CLOCKS     0x53u          /* PB0, PB1, PD4, PD6 */
+#define ALL_RESETS     0xACu          /* PB2, PB3, PD5, PD7 */
 
 /* Timer1: prescaler 8 -> 0.5 us per tick, CTC (mode 4, TOP = OCR1A = 2 * frame_us - 1). */
 #define TICKS_PER_US   2u
@@ -35,6 +40,8 @@
  * (UART RX/TX, at most a few us) add no jitter to the edges. */
 #define WAKE_TICKS     32u            /* 16 us */
 #define WAKE_MARGIN    8u             /* 4 us: closer events are issued in the same ISR run */
+#define MIN_WRITE_GAP  4u             /* 2 us: the ISR's write-to-write time is 31 cycles */
+#define SNAP_TICKS     6u             /* 3 us: a falling edge this close to a write joins it */
 
 /* Implementation limits (rejected as invalid content; the protocol allows wider values). */
 #define FRAME_US_MIN   2000u          /* output period range the 16-bit timer covers at 0.5 us */

@@ -36,9 +36,10 @@ void wdt_init_early(void)
     MCUSR = 0;
     wdt_disable();
     /* RESET lines high and clocks low before the C runtime clears RAM (a few hundred us) */
-    PORTB |= RESET_MASK_B;
-    DDRB |= RESET_MASK_B;
-    DDRD |= CLOCK_MASK_D;
+    PORTB = ALL_RESETS & PORTB_PINS;
+    PORTD = (ALL_RESETS & PORTD_PINS) | PORTD_KEEP;
+    DDRB = PORTB_PINS;
+    DDRD = PORTD_PINS;
 }
 
 typedef struct {

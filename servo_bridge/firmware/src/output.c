@@ -38,15 +38,15 @@ static volatile uint16_t up_rem_us;
 static void pins_idle(void)
 {
     /* no pulses: all clocks low, every counter held in reset (every servo output low) */
-    PORTD = (PORTD & (uint8_t)~CLOCK_MASK_D);
-    PORTB = (PORTB & (uint8_t)~LED_BIT_B) | RESET_MASK_B;
+    PORTD = (ALL_RESETS & PORTD_PINS) | PORTD_KEEP;
+    PORTB = (ALL_RESETS & PORTB_PINS);
 }
 
 void out_init(uint16_t frame_us)
 {
-    DDRB |= RESET_MASK_B | LED_BIT_B;
-    DDRD |= CLOCK_MASK_D;
     pins_idle();
+    DDRB |= PORTB_PINS | LED_BIT_B;
+    DDRD |= PORTD_PINS;
     frame_us_cur = frame_us_next = frame_us;
     TCCR1A = 0;
     TCCR1B = 0;
@@ -100,60 +100,106 @@ int8_t out_free_table(void)
     return NO_TABLE;   /* unreachable: at most three tables are in use */
 }
 
+/* One counter while its period's changes are generated: clock high/low per channel, then reset
+ * high/low (section 6: edge j at p1 + ... + pj, reset at the sum). */
+typedef struct {
+    const uint16_t *p;        /* next pulse width */
+    uint16_t t;               /* time of the next change (us from edge 0), 0xFFFF: none left */
+    uint16_t start;           /* start of the current channel */
+    uint8_t left;             /* channels not yet started */
+    uint8_t phase;            /* next change: 0 clock high, 1 clock low, 2 reset high, 3 reset low */
+    uint8_t clock, reset;     /* packed-pin bits */
+} counter_gen_t;
+
 void out_build(int8_t idx, const uint16_t *pulses_us, const out_layout_t *layout)
 {
+    static const uint8_t clock_bit[MAX_COUNTERS] = {PIN_CLOCK(0), PIN_CLOCK(1), PIN_CLOCK(2), PIN_CLOCK(3)};
+    static const uint8_t reset_bit[MAX_COUNTERS] = {PIN_RESET(0), PIN_RESET(1), PIN_RESET(2), PIN_RESET(3)};
+    counter_gen_t gen[MAX_COUNTERS];
     out_table_t *tb = &tables[(uint8_t)idx];
-    uint16_t start[MAX_COUNTERS][MAX_PER_COUNTER + 1];   /* clock edge times, then the reset */
-    uint8_t k[MAX_COUNTERS], pos[MAX_COUNTERS];
-    uint8_t nc = layout->n_counters, pins = RESET_MASK_B, n = 0;
+    out_event_t *e = tb->ev;
+    uint8_t nc = layout->n_counters, pins = ALL_RESETS;
 
     for (uint8_t c = 0; c < nc; c++) {
-        uint16_t t = 0;
-        k[c] = layout->counter_channels[c];
-        for (uint8_t j = 0; j < k[c]; j++) {
-            start[c][j] = t;
-            t += *pulses_us++;
-        }
-        start[c][k[c]] = t;
-        pos[c] = 0;
-        pins &= (uint8_t)~PIN_RESET(c);   /* counters in use leave reset before edge 0 */
+        counter_gen_t *g = &gen[c];
+        g->p = pulses_us;
+        pulses_us += layout->counter_channels[c];
+        g->left = layout->counter_channels[c] - 1u;
+        g->t = g->start = 0;                 /* clock edge 0 */
+        g->phase = 0;
+        g->clock = clock_bit[c];
+        g->reset = reset_bit[c];
+        pins &= (uint8_t)~g->reset;          /* counters in use leave reset before edge 0 */
     }
-    tb->ev[n].tick = START_TICKS - PRE_US * TICKS_PER_US;
-    tb->ev[n++].pins = pins;
+    e->tick = START_TICKS - PRE_US * TICKS_PER_US;
+    e->pins = pins;
+    out_event_t *last = e++;
+    uint8_t last_critical = 1;
 
-    /* Each counter's changes, in order: clock high/low per channel, then reset high/low.
-     * Merge them by time; changes at the same time become one event. */
+    /* Merge the counters' changes by time into pin writes. Rising CLOCK and RESET edges are
+     * critical (they set the pulse widths); falling ones only need a minimum high time. The
+     * compare ISR needs MIN_WRITE_GAP ticks between two writes, so: a falling edge within
+     * SNAP_TICKS after a write joins it; a write holding only falling edges moves onto a rising
+     * edge that follows it closely; a rising edge closer than MIN_WRITE_GAP to a previous rising
+     * one (edges of different counters) is issued with it, at most 1.5 us early. */
     for (;;) {
         uint16_t tmin = 0xFFFF;
-        for (uint8_t c = 0; c < nc; c++) {
-            uint8_t i = pos[c];
-            if (i >= 2u * k[c] + 2u)
-                continue;
-            uint16_t t = (i < 2u * k[c]) ? start[c][i >> 1] + ((i & 1u) ? CLOCK_HIGH_US : 0u)
-                       : start[c][k[c]] + ((i & 1u) ? RESET_WIDTH_US : 0u);
-            if (t < tmin)
-                tmin = t;
-        }
+        for (uint8_t c = 0; c < nc; c++)
+            if (gen[c].t < tmin)
+                tmin = gen[c].t;
         if (tmin == 0xFFFF)
             break;
-        for (uint8_t c = 0; c < nc; c++) {
-            uint8_t i = pos[c];
-            if (i >= 2u * k[c] + 2u)
+        uint16_t tick = START_TICKS + tmin * TICKS_PER_US;
+        uint8_t critical = 0;
+        for (counter_gen_t *g = gen; g < gen + nc; g++) {
+            if (g->t != tmin)
                 continue;
-            uint16_t t = (i < 2u * k[c]) ? start[c][i >> 1] + ((i & 1u) ? CLOCK_HIGH_US : 0u)
-                       : start[c][k[c]] + ((i & 1u) ? RESET_WIDTH_US : 0u);
-            if (t != tmin)
-                continue;
-            if (i < 2u * k[c])
-                pins = (i & 1u) ? (pins & (uint8_t)~PIN_CLOCK(c)) : (pins | PIN_CLOCK(c));
-            else
-                pins = (i & 1u) ? (pins & (uint8_t)~PIN_RESET(c)) : (pins | PIN_RESET(c));
-            pos[c] = i + 1u;
+            switch (g->phase) {
+            case 0:
+                pins |= g->clock;
+                critical = 1;
+                g->t = g->start + CLOCK_HIGH_US;
+                g->phase = 1;
+                break;
+            case 1:
+                pins &= (uint8_t)~g->clock;
+                g->start += *g->p++;
+                g->t = g->start;
+                if (g->left) {
+                    g->left--;
+                    g->phase = 0;
+                } else {
+                    g->phase = 2;
+                }
+                break;
+            case 2:
+                pins |= g->reset;
+                critical = 1;
+                g->t += RESET_WIDTH_US;
+                g->phase = 3;
+                break;
+            default:
+                pins &= (uint8_t)~g->reset;
+                g->t = 0xFFFF;
+                break;
+            }
         }
-        tb->ev[n].tick = START_TICKS + tmin * TICKS_PER_US;
-        tb->ev[n++].pins = pins;
+        uint16_t gap = tick - last->tick;
+        if (!critical && gap <= SNAP_TICKS) {
+            last->pins = pins;
+        } else if (critical && gap < MIN_WRITE_GAP) {
+            if (!last_critical)
+                last->tick = tick;
+            last->pins = pins;
+            last_critical = 1;
+        } else {
+            e->tick = tick;
+            e->pins = pins;
+            last = e++;
+            last_critical = critical;
+        }
     }
-    tb->n = n;
+    tb->n = (uint8_t)(e - tb->ev);
 }
 
 /* Timer wrap = start of a new output period (its t = 0 is START_US later). */
@@ -203,7 +249,9 @@ ISR(TIMER1_COMPA_vect)
     }
 }
 
-/* The period's edges: woken WAKE_TICKS early, spin to the exact tick, write all eight pins. */
+/* The period's edges: woken WAKE_TICKS early, spin to the exact tick, write all eight pins.
+ * The loop from one write to the next close one is kept short (about 25 cycles): the port values
+ * are computed before the spin, and the distance to the next event comes from the table. */
 ISR(TIMER1_COMPB_vect)
 {
     uint8_t left = ev_left;
@@ -211,21 +259,25 @@ ISR(TIMER1_COMPB_vect)
         return;
     const out_event_t *e = ev_next;
     uint8_t l = led;
+    uint16_t at = e->tick;
     for (;;) {
-        uint16_t at = e->tick;
         uint8_t v = e->pins;
-        while (TCNT1 < at)
+        uint8_t pb = (v & PORTB_PINS) | l, pd = (v & PORTD_PINS) | PORTD_KEEP;
+        /* `at` is less than 128 ticks ahead: the low byte alone tells (5-cycle loop) */
+        while ((int8_t)(TCNT1L - (uint8_t)at) < 0)
             ;
-        PORTD = (v & CLOCK_MASK_D) | PORTD_KEEP;
-        PORTB = (v & RESET_MASK_B) | l;
+        PORTB = pb;                            /* counter 0 (the usual one) first */
+        PORTD = pd;
         ++e;
         if (--left == 0)
             break;
         uint16_t nt = e->tick;
-        if ((int16_t)(nt - TCNT1) > (int16_t)(WAKE_TICKS + WAKE_MARGIN)) {
+        if ((uint16_t)(nt - at) > WAKE_TICKS + WAKE_MARGIN &&
+            (int16_t)(nt - TCNT1) > (int16_t)(WAKE_TICKS + WAKE_MARGIN)) {
             OCR1B = nt - WAKE_TICKS;
             break;
         }
+        at = nt;
     }
     ev_next = e;
     ev_left = left;
