@@ -226,10 +226,11 @@ class Recorder:
 
 def record(path, topics: Iterable[str] | None = None, *, duration: float | None = None,
            context=None, chunk_seconds: float = 0.5, compression: str = "zstd",
-           stop: threading.Event | None = None, on_start=None, node_name: str = "sandswim_recorder"
-           ) -> RecorderStats:
+           stop: threading.Event | None = None, on_start=None, node_name: str = "sandswim_recorder",
+           on_status=None, status_period: float = 10.0) -> RecorderStats:
     """Record ``topics`` (None: all) to ``path`` until ``stop`` is set, ``duration`` s pass or
-    KeyboardInterrupt. Uses ``context`` (an initialised rclpy Context) or the default one."""
+    KeyboardInterrupt. Uses ``context`` (an initialised rclpy Context) or the default one.
+    ``on_status(stats, elapsed_s)`` is called every ``status_period`` s (progress lines)."""
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
 
@@ -241,10 +242,15 @@ def record(path, topics: Iterable[str] | None = None, *, duration: float | None 
     recorder = Recorder(node, writer, topics)
     if on_start is not None:
         on_start(recorder)
-    deadline = None if duration is None else time.monotonic() + duration
+    t_start = time.monotonic()
+    deadline = None if duration is None else t_start + duration
+    next_status = t_start + status_period
     try:
         while not stop.is_set() and (deadline is None or time.monotonic() < deadline):
             executor.spin_once(timeout_sec=0.05)
+            if on_status is not None and time.monotonic() >= next_status:
+                next_status += status_period
+                on_status(recorder.stats, time.monotonic() - t_start)
     except KeyboardInterrupt:
         pass
     finally:

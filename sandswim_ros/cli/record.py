@@ -55,6 +55,12 @@ def run(args) -> int:
         raise UserError(f"--duration {args.duration}: must be > 0 s")
     log = logging.getLogger("sandswim.record")
     stop = threading.Event()
+    def status(stats, elapsed):
+        import sys
+
+        print(f"record: {elapsed:.0f} s, {stats.messages} messages ({stats.bytes / 1e6:.1f} MB) "
+              f"on {len(stats.topics)} topics", file=sys.stderr, flush=True)
+
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
     if not args.default_dds:
@@ -67,7 +73,8 @@ def run(args) -> int:
                        chunk_seconds=args.chunk_seconds, compression=args.compression,
                        on_start=lambda r: print(f"recording to {args.out} "
                                                 f"({'all topics' if not args.topics else ' '.join(args.topics)}); "
-                                                "Ctrl-C to stop", flush=True))
+                                                "Ctrl-C to stop", flush=True),
+                       on_status=status)
     finally:
         rclpy.try_shutdown()
     print(f"wrote {args.out}: {stats.messages} messages, {stats.bytes / 1e6:.1f} MB")

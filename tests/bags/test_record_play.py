@@ -1,8 +1,13 @@
 """Live recording and replay over real Fast DDS (isolated localhost domain).
 
 * record -> play -> record: the second recording holds the same messages (identical CDR bytes,
-  same order, same header stamps) with the same log-time spacing within scheduling jitter:
-  |(t_B,i - t_B,0) - (t_A,i - t_A,0)| <= JITTER_MAX_S for every message, median <= 5 ms.
+  same order, same header stamps) with the same log-time spacing within scheduling jitter.
+  Timing error of message i: e_i = (t_B,i - t_A,i) - median_j(t_B,j - t_A,j) (the constant
+  offset between the two recordings removed). Tolerance, on a shared 2-core machine under load:
+  median |e| <= 5 ms, 90th percentile <= 25 ms, every message <= 100 ms. Measured: median
+  < 0.5 ms and max about 6 ms at load average 4-5; at load average 10 (other test suites on the
+  same 2 cores) single messages up to about 36 ms late, p95 up to 25 ms. A player that drifted
+  (wrong rate, accumulated sleep error) fails the median bound within the 1.2 s run.
 * SIGKILL of the recorder: the file is truncated (clear error), ``bag repair`` recovers every
   message except at most those of the chunk in progress (--chunk-seconds of data).
 """
@@ -26,8 +31,9 @@ from sandswim_ros.bag import BagReader, BagTruncatedError
 
 pytestmark = pytest.mark.ros
 SANDSWIM = str(Path(sys.executable).with_name("sandswim"))
-JITTER_MAX_S = 0.030      # worst single-message timing error allowed on a loaded 2-core host
-JITTER_MEDIAN_S = 0.005
+JITTER_MEDIAN_S = 0.005   # see the module docstring
+JITTER_P90_S = 0.025
+JITTER_MAX_S = 0.100
 RATE_HZ = 50
 TOPICS = [T.RUN_CONFIG, T.JOINT_COMMANDS, T.TRACKING_HEAD, T.CAMERA_IMAGE]
 
@@ -136,11 +142,14 @@ def test_record_play_record_same_messages_and_times(tmp_path, ros_context, ros_e
     for topic in (T.JOINT_COMMANDS, T.TRACKING_HEAD, T.CAMERA_IMAGE):
         ta = np.array([m.log_time_ns for m in a[topic]], dtype=np.int64)
         tb = np.array([m.log_time_ns for m in b[topic]], dtype=np.int64)
-        err = np.abs((tb - tb[0]) - (ta - ta[0])) / 1e9
-        print(f"{topic}: replay timing error median {np.median(err) * 1e3:.2f} ms, "
-              f"max {err.max() * 1e3:.2f} ms over {len(err)} messages")
-        assert err.max() <= JITTER_MAX_S, (topic, err.max())
+        offset = np.median(tb - ta)
+        err = np.abs((tb - ta) - offset) / 1e9
+        print(f"{topic}: replay timing error median {np.median(err) * 1e3:.2f} ms, p95 "
+              f"{np.percentile(err, 95) * 1e3:.2f} ms, max {err.max() * 1e3:.2f} ms over "
+              f"{len(err)} messages")
         assert np.median(err) <= JITTER_MEDIAN_S, (topic, np.median(err))
+        assert np.percentile(err, 90) <= JITTER_P90_S, (topic, np.percentile(err, 90))
+        assert err.max() <= JITTER_MAX_S, (topic, err.max())
 
 
 def test_sigkill_loses_at_most_the_last_chunk(tmp_path, ros_context, ros_env):
