@@ -70,15 +70,20 @@ def _mcu(conn, priority: int) -> None:
     emu.close()
 
 
-def _raw_reader(fd: int, n: int, priority: int, conn) -> None:
+def _raw_reader(fd: int, n_bytes: int, frame_bytes: int, priority: int, conn) -> None:
+    """Stamp every arrival; a read holding several writes stamps each with the read's time."""
     from servo_bridge.bridge import set_realtime
 
     set_realtime(priority)
-    ts = []
-    while len(ts) < n:
-        select.select([fd], [], [])
-        os.read(fd, 4096)
-        ts.append(time.monotonic_ns())
+    ts, got = [], 0
+    while got < n_bytes:
+        ready, _, _ = select.select([fd], [], [], 2.0)
+        if not ready:
+            break                                   # the writer is gone: report what came
+        data = os.read(fd, 65536)
+        now = time.monotonic_ns()
+        got += len(data)
+        ts += [now] * (len(data) // frame_bytes)
     conn.send(ts)
 
 
@@ -97,7 +102,9 @@ def transport_floor(seconds: float, priority: int, ctx) -> dict:
     tty.setraw(slave)
     n = max(10, int(seconds * 50))
     parent, child = ctx.Pipe()
-    reader = ctx.Process(target=_raw_reader, args=(master, n, priority, child), daemon=True)
+    msg = b"\x01" * 23 + b"\x00"
+    reader = ctx.Process(target=_raw_reader, args=(master, n * len(msg), len(msg), priority, child),
+                         daemon=True)
     reader.start()
     set_realtime(priority)
     t0 = time.monotonic_ns() + 100_000_000
@@ -107,7 +114,7 @@ def transport_floor(seconds: float, priority: int, ctx) -> dict:
             time.sleep(0.0002)
         while time.monotonic_ns() < deadline:
             pass
-        os.write(slave, b"\x01" * 23 + b"\x00")
+        os.write(slave, msg)
     ts = np.array(parent.recv(), dtype=np.int64)
     reader.join(timeout=5)
     os.close(master)
