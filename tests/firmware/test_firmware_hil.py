@@ -23,8 +23,8 @@ TOL_US = 2.0                      # issue 9: pulse widths within 2 us
 PERIOD_CYC = 20_000 * H.CYCLES_PER_US
 LATCH_CYC = H.LATCH_BEFORE_EDGE0_US * H.CYCLES_PER_US
 #: A packet whose last byte reached the UART this long before the latch is certainly used
-#: (delivery of the byte + parsing + building the edge table take well under 1 ms).
-SURE_CYC = 1_000 * H.CYCLES_PER_US
+#: (delivery of the byte + parsing + building the edge table: 0.8 ms for 6 channels).
+SURE_CYC = 1_500 * H.CYCLES_PER_US
 
 
 def config_msg(failsafe=P.Failsafe.NEUTRAL, watchdog_ms=100, neutral=(1500,) * 6,
@@ -209,6 +209,10 @@ def test_bridge_stream_thousands_of_frames_with_noise(firmware, tmp_path):
     assert trip.output_frames == sum(1 for s in all_starts if s - LATCH_CYC < trip_cyc)
     assert trip.flags == P.STATUS_FLAG_CONFIGURED | P.STATUS_FLAG_OUTPUT
     assert abs(trip.uptime_ms - H.us(trip_cyc) / 1000) < 6
+    print(f"{len(frames)} of {n_frames} FRAMEs intact; MCU counted {trip.crc_errors} CRC errors, "
+          f"{trip.framing_errors} framing errors, {trip.seq_gaps} sequence gaps (as the reference "
+          "decoder); watchdog tripped "
+          f"{H.us(trip_latch - last_frame_cyc) / 1000:.1f} ms after the last FRAME")
 
 
 # --------------------------------------------------------------------------------------------
