@@ -404,3 +404,27 @@ def test_counters_with_nearly_coincident_edges(firmware, tmp_path):
             worst = max(worst, err)
     assert len(per_counter[0]) >= 2 * len(frames)
     print(f"edges 1..11 us apart on 4 counters: worst pulse error {worst:.3f} us")
+
+
+def test_config_changes_the_output_period(firmware, tmp_path):
+    """frame_us from CONFIG sets the period (timer TOP switched at a period boundary)."""
+    pulses = (1100, 1200, 1300, 1400, 1500, 1600)
+    c15 = P.ConfigMsg(100, P.Failsafe.HOLD, 3000, 600, 2400, (6,), (1500,) * 6, frame_us=15000)
+    c20 = P.ConfigMsg(100, P.Failsafe.HOLD, 3000, 600, 2400, (6,), (1500,) * 6, frame_us=20000)
+    writes = [(5_000, P.encode_message(c15, 0))]
+    writes += [(8_000 + 15_000 * k, P.encode_frame(k + 1, pulses)) for k in range(20)]
+    writes += [(310_000, P.encode_message(c20, 0))]
+    writes += [(313_000 + 20_000 * k, P.encode_frame(k + 1, pulses[::-1])) for k in range(15)]
+    run = H.run(firmware, writes, 620, tmp_path)
+    pers = H.counter_pulses(run, 0)
+    st = [s for _, s in run.statuses]
+    assert [s.rejected for s in st] == [0] * len(st) and st[-1].frames_ok == 35
+    cut = 310_000 * H.CYCLES_PER_US
+    first, second = [p for p in pers if p.start < cut], [p for p in pers if p.start > cut]
+    assert len(first) >= 18 and len(second) >= 13
+    assert np.all(np.abs(np.diff([p.start for p in first]) - 15_000 * H.CYCLES_PER_US) <= 16)
+    assert np.all(np.abs(np.diff([p.start for p in second]) - 20_000 * H.CYCLES_PER_US) <= 16)
+    for p in first:
+        assert np.max(np.abs(widths_us(p) - pulses)) <= TOL_US
+    for p in second:
+        assert np.max(np.abs(widths_us(p) - pulses[::-1])) <= TOL_US
