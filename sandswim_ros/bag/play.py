@@ -95,19 +95,27 @@ class Player:
             if unknown:
                 raise BagError(f"{reader.path}: no topic {', '.join(unknown)} in the bag (has "
                                f"{', '.join(available)})")
-        self.topics = [t for t in (topics or available) if not (clock and t == T.CLOCK)]
+        explicit = topics is not None
+        wanted = [t for t in (topics or available) if not (clock and t == T.CLOCK)]
         self.publishers = {}
-        for name in self.topics:
+        self.skipped: list[str] = []
+        for name in wanted:
             info = available[name]
             try:
                 cls = msg_class(info.type_name)
             except (ImportError, AttributeError, ValueError):
-                raise BagError(f"cannot replay {name}: message type {info.type_name} is not "
-                               "installed") from None
+                if explicit:
+                    raise BagError(f"cannot replay {name}: message type {info.type_name} is not "
+                                   "installed") from None
+                log.warning("not replaying %s: message type %s is not installed", name,
+                            info.type_name)
+                self.skipped.append(name)
+                continue
             qos = playback_qos(info.qos, T.TOPICS[name].qos if name in T.TOPICS else T.RELIABLE)
             if qos.durability.name.lower() == "volatile":
                 qos.depth = max(qos.depth, 10)
             self.publishers[name] = node.create_publisher(cls, name, qos)
+        self.topics = list(self.publishers)
         self.clock_pub = None
         if clock:
             from rclpy.qos import QoSProfile

@@ -92,6 +92,9 @@ class BagWriter:
         chunk_size: bytes of uncompressed records per chunk (default 1 MiB).
         chunk_seconds: close a chunk once it spans this much log time (s), bounding crash loss.
         compression: ``zstd`` (default), ``lz4`` or ``none``.
+
+    Not thread-safe: write from one thread (the recorder funnels its callbacks into a writer
+    thread through a queue).
     """
 
     def __init__(self, path: str | os.PathLike, *, chunk_size: int = 1 << 20,

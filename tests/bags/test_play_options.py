@@ -130,3 +130,36 @@ def test_unknown_topic_is_clear(ros_context, bag):
             Player(node, BagReader(bag), ["/nope"])
     finally:
         node.destroy_node()
+
+
+def test_uninstalled_type_is_skipped_unless_asked_for(ros_context, tmp_path):
+    """A bag from another lab with a custom message type: the rest still plays."""
+    from mcap.writer import Writer
+    from rclpy.node import Node
+
+    from sandswim_ros.bag.qos import dump_profiles
+    from sandswim_ros.bag.schema import message_definition
+
+    path = tmp_path / "custom.mcap"
+    with open(path, "wb") as f:
+        w = Writer(f)
+        w.start(profile="ros2", library="another lab")
+        custom = w.register_schema("nonexistent_msgs/msg/Thing", "ros2msg", b"string data\n")
+        string = w.register_schema("std_msgs/msg/String", "ros2msg",
+                                   message_definition("std_msgs/msg/String").encode())
+        qos = {"offered_qos_profiles": dump_profiles([T.RELIABLE])}
+        c1 = w.register_channel("/custom", "cdr", custom, qos)
+        c2 = w.register_channel(T.RUN_CONFIG, "cdr", string, qos)
+        w.add_message(c1, 1, b"\x00\x01\x00\x00\x02\x00\x00\x00a\x00", 1)
+        w.add_message(c2, 2, b"\x00\x01\x00\x00\x02\x00\x00\x00b\x00", 2)
+        w.finish()
+    node = Node("skip_player", context=ros_context)
+    try:
+        reader = BagReader(path)
+        assert reader.topics()["/custom"] == ("nonexistent_msgs/msg/Thing", 1)
+        player = Player(node, reader)
+        assert player.topics == [T.RUN_CONFIG] and player.skipped == ["/custom"]
+        with pytest.raises(BagError, match="nonexistent_msgs/msg/Thing is not installed"):
+            Player(node, reader, ["/custom"])
+    finally:
+        node.destroy_node()
