@@ -28,7 +28,7 @@ from typing import Callable, Sequence
 import numpy as np
 
 from . import protocol as P
-from .calibration import Clamp, PulseResult, ServoCalibration
+from .calibration import PulseResult, ServoCalibration
 from .cd4017 import CounterLayout
 from .link import SerialLink
 
