@@ -1,7 +1,9 @@
 # Servo-bridge firmware for an ATmega328P at 16 MHz (Arduino Uno/Nano), and its simavr harness.
 #   make                 firmware: $(BUILD)/servo_bridge.elf and .hex (avr-gcc, avr-libc)
+#   make direct          the one-pin-per-servo build (no CD4017): $(BUILD)/servo_bridge_direct.hex
 #   make hil             the hardware-in-the-loop harness $(BUILD)/hil (libsimavr)
 #   make flash PORT=/dev/ttyACM0      via the Arduino bootloader (avrdude -c arduino)
+#                                     (FW=servo_bridge_direct flashes the direct build)
 #   make flash-isp ISP=usbasp         via an ISP programmer, also sets the fuses
 # BUILD may point anywhere (the tests build into a temporary directory).
 BUILD   ?= build
@@ -28,7 +30,9 @@ CFLAGS  := -mmcu=$(MCU) -DF_CPU=$(F_CPU) $(EXTRA_CFLAGS) -Os -std=gnu11 -Wall -W
 SIMAVR_CFLAGS := $(shell pkg-config --cflags simavr 2>/dev/null || echo -I/usr/include/simavr)
 SIMAVR_LIBS   := $(shell pkg-config --libs simavr 2>/dev/null || echo -lsimavr) -lelf
 
-.PHONY: all hil size flash flash-isp fuses clean
+FW      ?= servo_bridge
+
+.PHONY: all direct hil size flash flash-isp fuses clean
 all: $(BUILD)/servo_bridge.hex size
 
 $(BUILD):
@@ -37,8 +41,14 @@ $(BUILD):
 $(BUILD)/servo_bridge.elf: $(SRC) $(HDR) | $(BUILD)
 	$(AVR_CC) $(CFLAGS) -o $@ $(SRC)
 
-$(BUILD)/servo_bridge.hex: $(BUILD)/servo_bridge.elf
+$(BUILD)/servo_bridge_direct.elf: $(SRC) $(HDR) | $(BUILD)
+	$(AVR_CC) $(CFLAGS) -DDIRECT_MODE -o $@ $(SRC)
+
+$(BUILD)/%.hex: $(BUILD)/%.elf
 	$(OBJCOPY) -O ihex -R .eeprom $< $@
+
+direct: $(BUILD)/servo_bridge_direct.hex
+	$(AVRSIZE) $(BUILD)/servo_bridge_direct.elf
 
 size: $(BUILD)/servo_bridge.elf
 	$(AVRSIZE) $<
@@ -48,14 +58,14 @@ hil: $(BUILD)/hil
 $(BUILD)/hil: hil/hil.c | $(BUILD)
 	$(CC) -O2 -Wall -Wextra -o $@ $< $(SIMAVR_CFLAGS) $(SIMAVR_LIBS)
 
-flash: $(BUILD)/servo_bridge.hex
+flash: $(BUILD)/$(FW).hex
 	avrdude -p m328p -c arduino -P $(PORT) -b $(BAUD) -D -U flash:w:$<:i
 
 fuses:
 	avrdude -p m328p -c $(ISP) -U lfuse:w:$(LFUSE):m -U hfuse:w:$(HFUSE):m -U efuse:w:$(EFUSE):m
 
-flash-isp: $(BUILD)/servo_bridge.hex fuses
-	avrdude -p m328p -c $(ISP) -U flash:w:$<:i
+flash-isp: $(BUILD)/$(FW).hex fuses
+	avrdude -p m328p -c $(ISP) -U flash:w:$(BUILD)/$(FW).hex:i
 
 clean:
 	rm -rf $(BUILD)

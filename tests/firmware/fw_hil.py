@@ -45,19 +45,32 @@ def missing_tools() -> list[str]:
     return [f"{name} (Debian package {pkg})" for name, ok, pkg in TOOLS if not ok()]
 
 
+#: Arduino pins of each counter's CLOCK and RESET line (servo_bridge/firmware/src/board.h)
+CLOCK_PINS = ("D9", "D6", "D4", "D8")
+RESET_PINS = ("D10", "D7", "D5", "D11")
+#: Direct build: servo j (0-based) on D(4 + j)
+DIRECT_PINS = tuple(f"D{4 + j}" for j in range(8))
+
+
 @dataclass(frozen=True)
 class Build:
     elf: Path
     hil: Path
+    elf_direct: Path | None = None
+
+    def direct(self) -> "Build":
+        """The same harness with the one-pin-per-servo firmware."""
+        return Build(self.elf_direct, self.hil)
 
 
 def build(build_dir: Path) -> Build:
-    """``make -C servo_bridge/firmware BUILD=build_dir all hil``; raises with make's output."""
-    res = subprocess.run(["make", "-C", str(FW_DIR), f"BUILD={build_dir}", "all", "hil"],
+    """``make -C servo_bridge/firmware BUILD=build_dir all direct hil``; raises with make's output."""
+    res = subprocess.run(["make", "-C", str(FW_DIR), f"BUILD={build_dir}", "all", "direct", "hil"],
                          capture_output=True, text=True)
     if res.returncode != 0:
         raise RuntimeError(f"firmware build failed:\n{res.stdout}\n{res.stderr}")
-    return Build(build_dir / "servo_bridge.elf", build_dir / "hil")
+    return Build(build_dir / "servo_bridge.elf", build_dir / "hil",
+                 build_dir / "servo_bridge_direct.elf")
 
 
 @dataclass
@@ -100,6 +113,9 @@ def run(b: Build, writes: Sequence[tuple[float, bytes]], ms: float, workdir: Pat
         next(rows)
         for cyc, sig, val in rows:
             pins.setdefault(sig, []).append((int(cyc), int(val)))
+    for c in range(4):                      # aliases: CLK0/RST0 = counter 0's lines, ...
+        pins[f"CLK{c}"] = pins.get(CLOCK_PINS[c], [])
+        pins[f"RST{c}"] = pins.get(RESET_PINS[c], [])
     tx = _read_pairs(tx_csv)
     out = HilRun(pins, tx, _read_pairs(rx_csv), res.stdout.strip().splitlines()[-1])
     out.statuses = decode_statuses(tx)
@@ -170,6 +186,18 @@ def counter_pulses(run_: HilRun, counter: int = 0) -> list[Period]:
                     start = cyc
             clk = v
     return periods
+
+
+def high_pulses(run_: HilRun, signal: str) -> list[tuple[int, int]]:
+    """(rise, fall) cycles of every high pulse on one pin."""
+    out, rise = [], None
+    for cyc, v in run_.pins.get(signal, []):
+        if v and rise is None:
+            rise = cyc
+        elif not v and rise is not None:
+            out.append((rise, cyc))
+            rise = None
+    return out
 
 
 def us(cycles: float) -> float:

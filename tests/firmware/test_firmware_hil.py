@@ -428,3 +428,33 @@ def test_config_changes_the_output_period(firmware, tmp_path):
         assert np.max(np.abs(widths_us(p) - pulses)) <= TOL_US
     for p in second:
         assert np.max(np.abs(widths_us(p) - pulses[::-1])) <= TOL_US
+
+
+def test_direct_one_pin_per_servo_build(firmware, tmp_path):
+    """`make direct`: no counters, servo j on D(4+j), all pulses start at the period start."""
+    cfg = config_msg(P.Failsafe.LIMP, 60, (1500,) * 8, (8,), 600, 2000)
+    rng = np.random.default_rng(8)
+    frames = [tuple(int(x) for x in rng.integers(600, 2001, 8)) for _ in range(30)]
+    frames[5] = (1000, 1001, 1002, 1003, 1500, 1500, 1504, 2000)   # falls 1..4 us apart
+    writes = [(5_000, P.encode_message(cfg, 0))]
+    writes += [(8_000 + 20_000 * k, P.encode_frame(k + 1, f)) for k, f in enumerate(frames)]
+    too_many = P.ConfigMsg(60, P.Failsafe.LIMP, 3000, 600, 2000, (9,), (1500,) * 9)
+    writes.append((8_000 + 20_000 * 30 + 200_000, P.encode_message(too_many, 1)))
+    run = H.run(firmware.direct(), writes, 8 + 20 * 30 + 250, tmp_path)
+    assert run.statuses[-1][1].rejected == 1 and run.statuses[-1][1].configured  # 9 > 8 pins
+    f_cyc = [c for c, p in arrivals(run) if p.type == P.MsgType.FRAME]
+    lines = [H.high_pulses(run, pin) for pin in H.DIRECT_PINS]
+    assert len({len(x) for x in lines}) == 1 and len(lines[0]) >= len(frames)
+    worst = 0.0
+    for k_period in range(len(lines[0])):
+        rises = [ln[k_period][0] for ln in lines]
+        assert max(rises) - min(rises) <= 2                  # one write (two port stores)
+        k = int(np.searchsorted(f_cyc, rises[0] - LATCH_CYC)) - 1
+        got = np.array([H.us(f - r) for r, f in (ln[k_period] for ln in lines)])
+        err = float(np.max(np.abs(got - frames[k])))
+        assert err <= TOL_US, (frames[k], got)
+        worst = max(worst, err)
+    # LIMP fail-safe after the frames stop: every line stays low
+    last_fall = max(ln[-1][1] for ln in lines)
+    assert H.us(last_fall - f_cyc[-1]) < 60_000 + 20_000 + 3_000
+    print(f"direct build: worst pulse error {worst:.3f} us over {len(lines[0])} periods")

@@ -9,9 +9,11 @@
  * power-up; lines in time order; '#' starts a comment). The bytes go onto the serial line one
  * byte time (10 bits at --baud) apart, a write that starts before the previous one ended waits
  * for it, exactly like a UART transmitter.
- * PINS.csv: "cycle,signal,value" for every change of the counters' CLOCK and RESET lines
- * (CLK0 PB1, RST0 PB2, CLK1 PD6, RST1 PD7, CLK2 PD4, RST2 PD5, CLK3 PB0, RST3 PB3; the pin map of
- * src/board.h) and LED (PB5); each signal's first row is its level when first driven. TX.csv / RX.csv: "cycle,byte" for each byte the MCU sent / was given.
+ * PINS.csv: "cycle,signal,value" for every change of the output pins, named by Arduino pin:
+ * D4..D11 (PD4..PD7, PB0..PB3), D13 (PB5, LED) and D2 (spare); which pin is which counter's
+ * CLOCK/RESET (or, in the direct build, which servo) is in src/board.h. Each signal's first row
+ * is its level when first driven.
+ * TX.csv / RX.csv: "cycle,byte" for each byte the MCU sent / was given.
  * cycle = CPU cycles since power-up (62.5 ns each at 16 MHz).
  */
 #include <errno.h>
@@ -40,10 +42,10 @@ static FILE *pins_f, *tx_f, *rx_f;
 static avr_irq_t *uart_in;
 
 static const struct { char port; int bit; const char *name; } SIGNALS[] = {
-    {'B', 1, "CLK0"}, {'B', 2, "RST0"}, {'D', 6, "CLK1"}, {'D', 7, "RST1"},
-    {'D', 4, "CLK2"}, {'D', 5, "RST2"}, {'B', 0, "CLK3"}, {'B', 3, "RST3"},
-    {'B', 5, "LED"},
-    {'D', 2, "PD2"},      /* spare pin: a debug build may toggle it to time code sections */
+    {'D', 4, "D4"}, {'D', 5, "D5"}, {'D', 6, "D6"}, {'D', 7, "D7"},
+    {'B', 0, "D8"}, {'B', 1, "D9"}, {'B', 2, "D10"}, {'B', 3, "D11"},
+    {'B', 5, "D13"},
+    {'D', 2, "D2"},       /* spare pin: a debug build may toggle it to time code sections */
 };
 #define N_SIGNALS (sizeof SIGNALS / sizeof SIGNALS[0])
 static int level[N_SIGNALS];

@@ -24,6 +24,16 @@
 #define ALL_CLOCKS     0x53u          /* PB0, PB1, PD4, PD6 */
 #define ALL_RESETS     0xACu          /* PB2, PB3, PD5, PD7 */
 
+/* Direct build (make direct, -DDIRECT_MODE): no counters, servo j (0-based) has its own pin
+ * D(4 + j), D4..D11; all pulses start together at t = 0. At most 8 servos. */
+#ifdef DIRECT_MODE
+#define DIRECT_MAX_CHANNELS 8u
+#define PIN_DIRECT(j)  ((uint8_t)((j) < 4u ? (0x10u << (j)) : (0x01u << ((j) - 4u))))
+#define IDLE_PINS      0x00u          /* no pulses: every servo line low */
+#else
+#define IDLE_PINS      ALL_RESETS     /* no pulses: clocks low, every counter held in reset */
+#endif
+
 /* Timer1: prescaler 8 -> 0.5 us per tick, CTC (mode 4, TOP = OCR1A = 2 * frame_us - 1). */
 #define TICKS_PER_US   2u
 /* The period's t = 0 (clock edge 0) lies this far after the timer wraps, so the wrap ISR (period

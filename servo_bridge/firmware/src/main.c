@@ -36,8 +36,8 @@ void wdt_init_early(void)
     MCUSR = 0;
     wdt_disable();
     /* RESET lines high and clocks low before the C runtime clears RAM (a few hundred us) */
-    PORTB = ALL_RESETS & PORTB_PINS;
-    PORTD = (ALL_RESETS & PORTD_PINS) | PORTD_KEEP;
+    PORTB = IDLE_PINS & PORTB_PINS;
+    PORTD = (IDLE_PINS & PORTD_PINS) | PORTD_KEEP;
     DDRB = PORTB_PINS;
     DDRD = PORTD_PINS;
 }
@@ -208,6 +208,10 @@ static uint8_t handle_config(const uint8_t *pl, uint8_t len)
         return 0;
     if (c.frame_us < FRAME_US_MIN || c.frame_us > FRAME_US_MAX)
         return 0;
+#ifdef DIRECT_MODE
+    if (n > DIRECT_MAX_CHANNELS)           /* one pin per servo: D4..D11 */
+        return 0;
+#endif
     uint16_t neutral[MAX_CHANNELS];
     for (uint8_t i = 0; i < n; i++)
         neutral[i] = get16(pl + 13 + nc + 2 * i);

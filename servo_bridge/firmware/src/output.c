@@ -38,8 +38,8 @@ static volatile uint16_t up_rem_us;
 static void pins_idle(void)
 {
     /* no pulses: all clocks low, every counter held in reset (every servo output low) */
-    PORTD = (ALL_RESETS & PORTD_PINS) | PORTD_KEEP;
-    PORTB = (ALL_RESETS & PORTB_PINS);
+    PORTD = (IDLE_PINS & PORTD_PINS) | PORTD_KEEP;
+    PORTB = (IDLE_PINS & PORTB_PINS);
 }
 
 void out_init(uint16_t frame_us)
@@ -111,6 +111,43 @@ typedef struct {
     uint8_t clock, reset;     /* packed-pin bits */
 } counter_gen_t;
 
+#ifdef DIRECT_MODE
+/* Direct build: every servo line rises at t = 0 and falls after its own pulse. Falls are issued in
+ * order of pulse width; one closer than MIN_WRITE_GAP to the previous write is issued with it (at
+ * most 1.5 us early). */
+void out_build(int8_t idx, const uint16_t *pulses_us, const out_layout_t *layout)
+{
+    uint8_t n = 0, order[DIRECT_MAX_CHANNELS], pins = 0;
+    for (uint8_t c = 0; c < layout->n_counters; c++)
+        n += layout->counter_channels[c];
+    for (uint8_t j = 0; j < n; j++) {          /* insertion sort of the channels by pulse */
+        uint8_t i = j;
+        while (i > 0 && pulses_us[order[i - 1]] > pulses_us[j]) {
+            order[i] = order[i - 1];
+            i--;
+        }
+        order[i] = j;
+        pins |= PIN_DIRECT(j);
+    }
+    out_table_t *tb = &tables[(uint8_t)idx];
+    out_event_t *e = tb->ev, *last = e;
+    e->tick = START_TICKS;
+    (e++)->pins = pins;
+    for (uint8_t k = 0; k < n; k++) {
+        uint8_t j = order[k];
+        uint16_t tick = START_TICKS + pulses_us[j] * TICKS_PER_US;
+        pins &= (uint8_t)~PIN_DIRECT(j);
+        if ((uint16_t)(tick - last->tick) < MIN_WRITE_GAP) {
+            last->pins = pins;
+        } else {
+            e->tick = tick;
+            e->pins = pins;
+            last = e++;
+        }
+    }
+    tb->n = (uint8_t)(e - tb->ev);
+}
+#else
 void out_build(int8_t idx, const uint16_t *pulses_us, const out_layout_t *layout)
 {
     static const uint8_t clock_bit[MAX_COUNTERS] = {PIN_CLOCK(0), PIN_CLOCK(1), PIN_CLOCK(2), PIN_CLOCK(3)};
@@ -201,6 +238,7 @@ void out_build(int8_t idx, const uint16_t *pulses_us, const out_layout_t *layout
     }
     tb->n = (uint8_t)(e - tb->ev);
 }
+#endif
 
 /* Timer wrap = start of a new output period (its t = 0 is START_US later). */
 ISR(TIMER1_COMPA_vect)
