@@ -171,3 +171,20 @@ def test_complete_file_without_summary_is_read_by_scanning(tmp_path):
     assert reader.duration_s == pytest.approx(0.38)
     res = _info(path)
     assert res.returncode == 0 and "/joint_commands" in res.stdout
+
+
+def test_info_reports_topics_types_counts_duration(good_bag):
+    import json
+
+    res = subprocess.run([SANDSWIM, "bag", "info", str(good_bag), "--json"], capture_output=True,
+                         text=True)
+    assert res.returncode == 0, res.stderr
+    info = json.loads(res.stdout)
+    assert info["messages"] == 200 and info["profile"] == "ros2"
+    assert info["duration_s"] == pytest.approx(199 * 0.02)
+    (topic,) = info["topics"]
+    assert (topic["name"], topic["type"], topic["count"]) == (T.JOINT_COMMANDS,
+                                                             "sensor_msgs/msg/JointState", 200)
+    assert topic["qos"][0]["reliability"] == "reliable"
+    table = _info(good_bag).stdout
+    assert "Duration:    3.980 s" in table and "sensor_msgs/msg/JointState      200" in table
