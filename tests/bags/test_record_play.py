@@ -50,6 +50,9 @@ class Publishers:
         self.executor.add_node(self.node)
         self.pubs = {t: self.node.create_publisher(T.msg_class(T.TOPICS[t].type), t, T.qos_for(t))
                      for t in TOPICS}
+        # published at once, before any recorder subscribed: only transient-local QoS on both
+        # sides gets it into the bag
+        self.pubs[T.RUN_CONFIG].publish(mc.string_msg(DEFAULT_CONFIG_YAML))
 
     def wait_matched(self, timeout: float = 30.0) -> None:
         deadline = time.monotonic() + timeout
@@ -60,8 +63,7 @@ class Publishers:
         raise AssertionError("recorder never subscribed to all topics")
 
     def publish_run(self, frames: int, stop: threading.Event | None = None) -> int:
-        """Config once, then commands + head at RATE_HZ and a small image every 5th frame."""
-        self.pubs[T.RUN_CONFIG].publish(mc.string_msg(DEFAULT_CONFIG_YAML))
+        """Commands + head at RATE_HZ and a small image every 5th frame."""
         rng = np.random.default_rng(3)
         t0 = time.perf_counter()
         k = 0
@@ -108,8 +110,8 @@ def _by_topic(path: Path) -> dict[str, list]:
 
 def test_record_play_record_same_messages_and_times(tmp_path, ros_context, ros_env):
     bag_a, bag_b = tmp_path / "a.mcap", tmp_path / "b.mcap"
+    pubs = Publishers(ros_context)  # publishes the (latched) run config now
     recorder = _start(["record", str(bag_a), *TOPICS], ros_env)
-    pubs = Publishers(ros_context)
     try:
         pubs.wait_matched()
         frames = pubs.publish_run(60)
@@ -119,6 +121,7 @@ def test_record_play_record_same_messages_and_times(tmp_path, ros_context, ros_e
     assert recorder.returncode == 0, out_a
     a = _by_topic(bag_a)
     assert len(a[T.JOINT_COMMANDS]) == frames, out_a
+    # the config was published before the recorder existed: received through transient local
     assert len(a[T.RUN_CONFIG]) == 1 and len(a[T.CAMERA_IMAGE]) == frames // 5
 
     # a recorded transient-local topic is replayed transient-local, etc.
@@ -157,7 +160,8 @@ def test_sigkill_loses_at_most_the_last_chunk(tmp_path, ros_context, ros_env):
 
     chunk_s = 0.2
     bag = tmp_path / "killed.mcap"
-    recorder = _start(["record", "--chunk-seconds", str(chunk_s), str(bag), *TOPICS], ros_env)
+    # no topic list: record everything that appears (minus /rosout, /parameter_events)
+    recorder = _start(["record", "--chunk-seconds", str(chunk_s), str(bag)], ros_env)
     pubs = Publishers(ros_context)
     stop = threading.Event()
     try:
@@ -187,6 +191,7 @@ def test_sigkill_loses_at_most_the_last_chunk(tmp_path, ros_context, ros_env):
     # a contiguous run of frames from the start: nothing lost in the middle
     assert stamps == [1_000_000_000 + k * 20_000_000 for k in range(len(stamps))]
     assert len(fixed[T.RUN_CONFIG]) == 1
+    assert set(fixed) == set(TOPICS)  # everything published, nothing of /rosout
     # only the tail is lost, and no more than one chunk's worth of time (+ the 0.2 s timer tick
     # that closes a stale chunk, + scheduling slack)
     lost_s = (kill_wall - cmds[-1].log_time_ns) / 1e9
