@@ -150,12 +150,13 @@ def _local3(u: np.ndarray, k: int) -> np.ndarray:
 def parabolic_min(u: np.ndarray, y: np.ndarray) -> tuple[float, float, np.ndarray]:
     """Minimum of y(u) through the evaluated points: (u*, curvature 2a, indices used).
     Falls back to the best point when the local parabola is not convex."""
-    order = np.argsort(u)
+    fin = np.flatnonzero(np.isfinite(y))
+    if fin.size == 0:
+        return float(u[0]), 0.0, np.array([0])
+    # failed replays (inf) are left out: the parabola goes through finite neighbours only
+    order = fin[np.argsort(u[fin])]
     u, y = u[order], y[order]
-    ok = np.isfinite(y)
-    if ok.sum() == 0:
-        return float(u[0]), 0.0, order[:1]
-    k = int(np.nanargmin(np.where(ok, y, np.nan)))
+    k = int(np.argmin(y))
     idx = _local3(u, k)
     if idx.size < 3 or not np.all(np.isfinite(y[idx])):
         return float(u[k]), 0.0, order[[k]]
@@ -171,7 +172,9 @@ def interp_at(u: np.ndarray, y: np.ndarray, idx: np.ndarray, us: float) -> float
     if idx.size >= 3:
         a, b, c = _parabola(u[idx], y[idx])
         val = a * us * us + b * us + c
-        return float(max(val, 0.0, 0.5 * float(np.min(y[idx]))))
+        # conservative: never below the best evaluated point (the refinement puts points
+        # close to the minimum, so this overestimates a held-out error only slightly)
+        return float(max(val, float(np.min(y[idx]))))
     return float(y[idx[0]])
 
 

@@ -32,9 +32,10 @@ from sim_node.simulate import simulate
 
 from .recording import Recording
 
-#: Integration step (s) for fitting: the simulator's markers move < 0.06 mm from the 1 ms
-#: default at 0.5-2 Hz (measured), far below tracking noise, at a third of the cost.
-FIT_DT = 0.004
+#: Integration step (s) for fitting: the simulator's markers move < 0.01 mm from the 1 ms
+#: default at 0.5-2 Hz (measured), far below tracking noise, at about 60 % of the cost
+#: (4 ms was faster still but let speed-saturated runs diverge).
+FIT_DT = 0.002
 #: Output spacing (s) of replays; markers are interpolated from it to the tracking times.
 OUTPUT_DT = 0.005
 #: Effects applied to a cached run instead of being simulated (see module docstring).

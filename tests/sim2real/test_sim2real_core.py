@@ -1,0 +1,127 @@
+"""Building blocks of the diagnosis: noise estimate, alignment, replay shortcuts, observables,
+input errors."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from sandswim_core.config import default_config
+from sim2real import Recording, RecordingError, Replayer, residual
+from sim2real.candidates import ParamSpec, parabolic_min, profile_ci
+from sim2real.observables import estimate_delay, noise_sigma, run_observables
+from sim2real.replay import Alignment, Prediction, rigid_align
+from sim2real.synthetic import make_recording
+from sim_node.effects import effect
+
+
+@pytest.fixture(scope="module")
+def rec():
+    return make_recording(1.5, cycles=2, noise=0.0, seed=0)
+
+
+def test_noise_sigma_recovers_white_noise_on_a_swimming_track(rec):
+    rng = np.random.default_rng(3)
+    for sigma in (0.0003, 0.001):
+        noisy = rec.head + rng.normal(0, sigma, rec.head.shape)
+        assert noise_sigma(noisy) == pytest.approx(sigma, rel=0.12)
+    # the motion itself is not mistaken for noise
+    assert noise_sigma(rec.head) < 0.00015
+
+
+def test_rigid_align_undoes_a_placement_error(rec):
+    al = Alignment(0.05, np.array([0.02, -0.01]))
+    moved = Prediction(al.apply(rec.head), al.apply(rec.tail))
+    back = rigid_align(moved, rec.head, rec.tail)
+    assert np.allclose(back.apply(moved.head), rec.head, atol=1e-9)
+    assert np.allclose(back.apply(moved.tail), rec.tail, atol=1e-9)
+
+
+@pytest.mark.parametrize("fx", [effect("command_latency", delay=0.05),
+                                effect("camera_scale", scale=1.04)])
+def test_post_physics_shortcut_matches_the_simulator(rec, fx):
+    rp = Replayer([rec])
+    fast = rp.predict(0, [fx], fast=True)
+    exact = rp.predict(0, [fx], fast=False)
+    nominal = rp.predict(0, [], fast=True)
+    assert np.max(np.abs(fast.head - exact.head)) < 2e-4
+    assert np.max(np.abs(fast.tail - exact.tail)) < 2e-4
+    # and the effect is not nothing
+    assert np.max(np.abs(nominal.head - exact.head)) > 2e-3
+
+
+def test_replay_of_own_commands_matches_the_recording(rec):
+    rp = Replayer([rec])
+    res = residual(rec, rp.predict(0, []))
+    assert math.sqrt(res.mean_sq) < 1e-4     # fit step vs the recording's 1 ms step
+    assert abs(res.alignment.angle) < 1e-3
+
+
+def test_delay_is_estimated_first(rec):
+    late = make_recording(1.5, cycles=2, noise=0.0003, seed=1,
+                          effects=[effect("command_latency", delay=0.04)])
+    rp = Replayer([late])
+    from sim_node.effects import Effect
+
+    d, curv = estimate_delay(lambda d: residual(late, rp.predict(
+        0, [Effect("command_latency", {"delay": d})])).mean_sq)
+    assert d == pytest.approx(0.04, abs=0.002)
+    assert curv > 0
+
+
+def test_observables_see_speed_and_amplitude(rec):
+    obs = run_observables(rec, rec.head, rec.tail, 0.0005)
+    assert 0.05 < obs["forward_speed"].value < 0.3         # m/s, the RFT robot at 1.5 Hz
+    assert obs["head_lateral_h1_amplitude"].value > 0.005   # m
+    assert abs(obs["heading_drift"].value) < 0.02
+    scaled = run_observables(rec, 1.1 * rec.head, 1.1 * rec.tail, 0.0005)
+    assert scaled["forward_speed"].value == pytest.approx(1.1 * obs["forward_speed"].value,
+                                                          rel=1e-6)
+
+
+def test_parabolic_min_and_profile_interval():
+    spec = ParamSpec("p", "", 0.0, 10.0, ())
+    u = np.array([1.0, 2.0, 3.0, 4.0, np.nan])
+    y = (u - 2.6) ** 2 * 100.0
+    y[-1] = np.inf
+    us, curv, idx = parabolic_min(u, y)
+    assert us == pytest.approx(2.6, abs=1e-9) and curv == pytest.approx(200.0)
+    ci, undetermined = profile_ci(spec, u[:4], y[:4], us, curv, 3.84)
+    assert ci[0] < 2.6 < ci[1] and not undetermined
+    flat, und = profile_ci(spec, u[:4], np.zeros(4), 2.0, 0.0, 3.84)
+    assert und
+
+
+def test_bad_recordings_give_one_line_errors():
+    cfg = default_config()
+    t = np.arange(100) * 0.01
+    xy = np.zeros((100, 2))
+    cmd_t = np.arange(50) * 0.02
+    with pytest.raises(RecordingError, match="commands must be K x 6"):
+        Recording("r", cfg, cmd_t, np.zeros((50, 5)), t, xy, t, xy)
+    with pytest.raises(RecordingError, match="only 5 head tracking samples"):
+        Recording("r", cfg, cmd_t, np.zeros((50, 6)), t[:5], xy[:5], t, xy)
+    bad = xy.copy()
+    bad[3] = np.nan
+    with pytest.raises(RecordingError, match="non-finite"):
+        Recording("r", cfg, cmd_t, np.zeros((50, 6)), t, xy, t, bad)
+
+
+def test_cli_rejects_a_bag_without_tracking(tmp_path, capsys):
+    from sandswim_ros import msgconv as mc
+    from sandswim_ros import topics as T
+    from sandswim_ros.bag import BagWriter
+    from sandswim_ros.cli import main
+
+    path = tmp_path / "no_tracking.mcap"
+    with BagWriter(path) as w:
+        w.write(T.RUN_CONFIG, mc.string_msg(default_config().to_yaml()), 1)
+        for k in range(20):
+            w.write(T.JOINT_COMMANDS, mc.joint_state(T.joint_names(6), [0.0] * 6,
+                                                     10 + k * 20_000_000), 11 + k * 20_000_000)
+    assert main(["diagnose", str(path), "--out", str(tmp_path / "o"), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "tracking" in err and "Traceback" not in err
+    assert main(["diagnose", str(path), "--out", str(tmp_path / "o"), "--exclude", "bogus"]) == 2
+    assert "unknown effect" in capsys.readouterr().err

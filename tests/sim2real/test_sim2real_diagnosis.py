@@ -1,0 +1,101 @@
+"""The proof: sim-to-sim recordings with one known effect (plus tracking noise) go in as bags;
+``sandswim diagnose`` must name the effect, recover its parameters (within 20 %, joint index
+exact) and cut the held-out error at least in half; with no effect it must find nothing; with a
+disturbance outside its library it must say "unexplained", not pick a wrong effect.
+
+Runs: 3 frequencies (1, 1.5, 2 Hz) x 3 cycles, 0.5 mm tracking noise. A representative subset
+runs by default (speed limit, joint offset, one no-effect case, the unexplained case); set
+SANDSWIM_FULL_DIAGNOSIS=1 for every CONTRACT §8 effect and the second no-effect case
+(about 20 s each).
+"""
+from __future__ import annotations
+
+import json
+import os
+
+import pytest
+
+from sandswim_ros.cli import main
+from sim2real.synthetic import make_recordings
+from sim_node.effects import effect
+
+from sim2real_bagutil import write_recording_bag
+
+FULL = os.environ.get("SANDSWIM_FULL_DIAGNOSIS") == "1"
+full_only = pytest.mark.skipif(not FULL, reason="set SANDSWIM_FULL_DIAGNOSIS=1 (slow: every effect)")
+
+NOISE = 0.0005  # m, per coordinate
+
+EFFECT_CASES = [
+    pytest.param("servo_speed_limit", {"max_speed": 4.6}, id="servo_speed_limit"),
+    pytest.param("joint_offset", {"joint": 4, "offset": 0.12}, id="joint_offset"),
+    pytest.param("command_latency", {"delay": 0.06}, id="command_latency", marks=full_only),
+    pytest.param("backlash", {"width": 0.12}, id="backlash", marks=full_only),
+    pytest.param("tether_drag", {"force": 1.0}, id="tether_drag", marks=full_only),
+    pytest.param("friction_scale", {"scale": 1.5}, id="friction_scale", marks=full_only),
+    pytest.param("camera_scale", {"scale": 1.04}, id="camera_scale", marks=full_only),
+]
+
+
+def _diagnose_bags(tmp_path, recs) -> dict:
+    bags = [str(write_recording_bag(r, tmp_path / f"{r.name}.mcap")) for r in recs]
+    out = tmp_path / "out"
+    assert main(["diagnose", *bags, "--out", str(out), "--quiet"]) == 0
+    assert (out / "report.html").stat().st_size > 1000
+    assert (out / "residuals.png").stat().st_size > 1000
+    return json.loads((out / "report.json").read_text())
+
+
+def _check_contract_shape(rep: dict) -> None:
+    assert set(rep) == {"significant_mismatch", "located", "selected", "candidates", "explanation"}
+    assert set(rep["located"]) == {"observable", "runs", "frequency_hz", "joints", "time_s"}
+    for c in rep["candidates"]:
+        assert set(c) == {"effect", "parameters", "heldout_error_before", "heldout_error_after",
+                          "bic_delta"}
+    for s in rep["selected"]:
+        assert set(s) == {"effect", "parameters", "ci"}
+    assert isinstance(rep["explanation"], str) and rep["explanation"]
+
+
+@pytest.mark.parametrize("name,params", EFFECT_CASES)
+def test_names_effect_recovers_parameters_and_halves_heldout_error(tmp_path, name, params):
+    recs = make_recordings(effects=[effect(name, **params)], noise=NOISE, seed=1)
+    rep = _diagnose_bags(tmp_path, recs)
+    _check_contract_shape(rep)
+    assert rep["significant_mismatch"] is True
+    assert [s["effect"] for s in rep["selected"]] == [name], rep["explanation"]
+    sel = rep["selected"][0]
+    for key, true in params.items():
+        got = sel["parameters"][key]
+        if key == "joint":
+            assert got == true
+        else:
+            assert abs(got - true) <= 0.2 * abs(true), (key, got, true)
+            lo, hi = sel["ci"][key]
+            assert lo <= got <= hi
+    cand = next(c for c in rep["candidates"] if c["effect"] == name)
+    assert cand["heldout_error_after"] <= 0.5 * cand["heldout_error_before"]
+    if name == "joint_offset":
+        assert rep["located"]["joints"] == [params["joint"]]
+    assert name.split("_")[0] in rep["explanation"]
+
+
+@pytest.mark.parametrize("seed", [pytest.param(2, id="seed2"),
+                                  pytest.param(3, id="seed3", marks=full_only)])
+def test_no_effect_finds_nothing(tmp_path, seed):
+    recs = make_recordings(noise=NOISE, seed=seed)
+    rep = _diagnose_bags(tmp_path, recs)
+    _check_contract_shape(rep)
+    assert rep["significant_mismatch"] is False, rep["explanation"]
+    assert rep["selected"] == []
+    assert "No significant mismatch" in rep["explanation"]
+
+
+def test_disturbance_outside_library_is_unexplained(tmp_path):
+    # a lateral wobble of the tracked markers at 0.37 Hz: no effect in the library makes it
+    recs = make_recordings(noise=NOISE, seed=4, wobble_amplitude=0.004, wobble_frequency=0.37)
+    rep = _diagnose_bags(tmp_path, recs)
+    _check_contract_shape(rep)
+    assert rep["significant_mismatch"] is True
+    assert rep["selected"] == [], rep["selected"]
+    assert "Unexplained" in rep["explanation"]
