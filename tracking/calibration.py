@@ -9,8 +9,9 @@ under a camera at height H appears displaced from its ground point by H/(H - h) 
 camera's ground point (REFERENCE.md), so its true x, y is that ground point scaled back by
 (H - h)/H.
 
-Optional extra keys: ``marker_diameter`` (m, default 0.02) and ``marker_colors`` (``head``/
-``tail``/``both`` as ``[r, g, b]`` 0..255 or ``"#rrggbb"``): a colour hint for the detector.
+Optional extra keys: ``marker_diameter`` (m, default 0.02), ``marker_colors`` (``head``/
+``tail``/``both`` as ``[r, g, b]`` 0..255 or ``"#rrggbb"``): a colour hint for the detector,
+and ``image_size`` ([width, height] px): checked against the video.
 """
 from __future__ import annotations
 
@@ -44,6 +45,7 @@ class Calibration:
     marker_diameter: float = DEFAULT_MARKER_DIAMETER
     marker_colors: dict[str, np.ndarray] = field(default_factory=dict)  # name -> BGR float
     source: str = "<calibration>"
+    image_size: tuple[int, int] | None = None          # (width, height) px, when the file says
     homography: np.ndarray = field(init=False)          # undistorted px -> surface m
     inverse_homography: np.ndarray = field(init=False)
     residual_rms: float = field(init=False)             # m, of the points through the fit
@@ -123,6 +125,12 @@ class Calibration:
     def marker_radius_px(self, uv: np.ndarray | None = None) -> float:
         """Expected marker ball radius in the image (px)."""
         return 0.5 * self.marker_diameter * self.pixels_per_metre(uv)
+
+    def check_image_size(self, width: int, height: int, what: str = "the video") -> None:
+        """Refuse images of another size than the calibration's (when it records one)."""
+        if self.image_size is not None and tuple(self.image_size) != (int(width), int(height)):
+            raise CalibrationError(f"{self.source}: calibrated for {self.image_size[0]}x"
+                                   f"{self.image_size[1]} px images but {what} is {width}x{height}")
 
     def camera_ground_pixel(self) -> np.ndarray:
         """The pixel of the camera's ground point (the parallax centre)."""
@@ -216,7 +224,13 @@ def from_mapping(raw: Any, source: str = "<calibration>") -> Calibration:
         if "both" in colours:
             colours.setdefault("head", colours["both"])
             colours.setdefault("tail", colours.pop("both"))
-    return Calibration(img, world, cam, h, k, d, diameter, colours, source)
+    size = raw.get("image_size")
+    if size is not None:
+        try:
+            size = (int(size[0]), int(size[1]))
+        except (TypeError, ValueError, IndexError):
+            raise CalibrationError(f"{source}: image_size must be [width, height] (px)") from None
+    return Calibration(img, world, cam, h, k, d, diameter, colours, source, size)
 
 
 def load_calibration(path: str | Path) -> Calibration:

@@ -54,6 +54,9 @@ class TrackerParams:
     area_range: tuple[float, float] = (0.7, 1.4)  # accepted blob size / learned size
     learn_frames: int = 15           # detections used to learn each marker's colour
     global_every: int = 2            # frames between whole-frame searches while a marker is lost
+    #: To start tracking, both markers must stand out from every other blob of their size in
+    #: the frame by this snr factor (a bed of look-alikes alone never starts a track).
+    init_contrast: float = 1.25
 
 
 @dataclass
@@ -252,6 +255,13 @@ class FrameTracker:
                 if cost < best_cost:
                     best, best_cost = c, cost
             if best is not None:
+                # Like the start: the re-found marker must stand out from the other blobs that
+                # look like it (a same-coloured bed offers many), else keep waiting.
+                rivals = [c.snr for c in pools.get(n, []) if c is not best and free(c)
+                          and np.hypot(*(c.xy - best.xy)) > 2 * self.radius
+                          and self._looks_right(c, st)]
+                if rivals and best.snr < self.params.init_contrast * max(rivals):
+                    continue
                 found[n] = best
                 taken.append(best.xy)
                 # Velocity is unknown after a loss: start again from rest.
@@ -277,8 +287,15 @@ class FrameTracker:
                 s = a.score + b.score
                 if s > best_s:
                     best, best_s = (a, b), s
-        if best is not None:
-            found["head"], found["tail"] = best
+        if best is None:
+            return
+        a, b = best
+        others = [c.snr for c in list(pools["head"]) + list(pools["tail"])
+                  if c is not a and c is not b and
+                  min(np.hypot(*(c.xy - a.xy)), np.hypot(*(c.xy - b.xy))) > 2 * self.radius]
+        if others and min(a.snr, b.snr) < self.params.init_contrast * max(others):
+            return  # the pair does not stand out from the look-alikes: wait for a clearer frame
+        found["head"], found["tail"] = best
 
     def _check_identity(self, found: dict, t: float) -> None:
         h, tl = found["head"], found["tail"]

@@ -19,6 +19,10 @@ from . import preprocess, refine
 
 #: SNR that counts as half-confident (score 0.5).
 SNR_HALF = 5.0
+#: Floor of the feature's robust spread and smallest feature peak (BGR intensity units): a
+#: flat, noiseless background must not turn codec ripples into "significant" blobs.
+MIN_SIGMA = 0.5
+MIN_CONTRAST = 8.0
 
 
 @dataclass
@@ -66,7 +70,7 @@ def robust_noise(feat: np.ndarray) -> tuple[float, float]:
     sample = feat[::step, ::step].ravel()
     med = float(np.median(sample))
     mad = float(np.median(np.abs(sample - med)))
-    return med, max(1.4826 * mad, 1e-3)
+    return med, max(1.4826 * mad, MIN_SIGMA)
 
 
 def ball_colour(img: np.ndarray, x: float, y: float, radius_px: float) -> np.ndarray:
@@ -118,7 +122,8 @@ def locate_roi(frame: np.ndarray, centre: np.ndarray, half: int, spec: preproces
     if inner.size == 0:
         return [], noise
     out = []
-    for px, py, v in local_maxima(inner, max(2, int(sp.radius_px)), med + 3.0 * sig, max_n):
+    for px, py, v in local_maxima(inner, max(2, int(sp.radius_px)),
+                                  max(med + 3.0 * sig, MIN_CONTRAST), max_n):
         fx, fy, mass = refine.centroid(feat, px + ix0, py + iy0, sp.radius_px)
         if mass <= 0:
             continue
@@ -142,7 +147,8 @@ def locate_global(frame: np.ndarray, spec: preprocess.FeatureSpec, max_n: int = 
     feat = preprocess.feature(small, spec.scaled(factor))
     med, sig = robust_noise(feat)
     out = []
-    for px, py, v in local_maxima(feat, max(2, int(2 * r_small)), med + 4.0 * sig, max_n):
+    for px, py, v in local_maxima(feat, max(2, int(2 * r_small)),
+                                  max(med + 4.0 * sig, MIN_CONTRAST), max_n):
         centre = np.array([(px + 0.5) * factor - 0.5, (py + 0.5) * factor - 0.5])
         c = refine_at(frame, centre, spec, search=factor)
         if c is not None:
@@ -158,5 +164,5 @@ def refine_at(frame: np.ndarray, centre: np.ndarray, spec: preprocess.FeatureSpe
     """Full-resolution refinement of a coarse position (px): the strongest maximum within
     ``search`` px starts the centroid. Score fields are the caller's to set."""
     found, _ = locate_roi(frame, centre, max(int(search), 1) + 1, spec, max_n=1,
-                          noise=(0.0, 1e-3))
+                          noise=(0.0, MIN_SIGMA))
     return found[0] if found else None

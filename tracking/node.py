@@ -111,6 +111,11 @@ class TrackerNode(Node):
         self._last_ns = stamp_ns
         if img.ndim == 2:
             img = cv2.cvtColor(img, cv2.COLOR_GRAY2BGR)
+        try:
+            self.calib.check_image_size(img.shape[1], img.shape[0], "the camera image")
+        except UserError as exc:
+            self._bad(str(exc))
+            return
         if self._t0_ns is None:
             self._t0_ns = stamp_ns
         t = (stamp_ns - self._t0_ns) * 1e-9

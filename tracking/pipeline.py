@@ -128,6 +128,7 @@ def track_video(video_path: str | Path, calib: Calibration, cfg=None,
     params = params or link.TrackerParams()
     bar = None
     with VideoReader(video_path) as reader:
+        calib.check_image_size(reader.width, reader.height, f"video {video_path}")
         if progress:
             from tqdm import tqdm
             bar = tqdm(total=reader.frame_count or None, desc="track", unit="frame")

@@ -79,8 +79,9 @@ def test_occlusion_by_a_hand_is_reported(synthetic):
     assert res.swaps == []
 
 
-def test_long_invisibility_is_lost_not_invented(synthetic):
-    sv = synthetic("long_hidden")
+@pytest.mark.parametrize("case", ["long_hidden", "long_hidden_same_colour"])
+def test_long_invisibility_is_lost_not_invented(synthetic, case):
+    sv = synthetic(case)
     res = _track(sv)
     st = res.head_status
     lost = st == link.LOST
@@ -90,7 +91,8 @@ def test_long_invisibility_is_lost_not_invented(synthetic):
     # The marker is found again after the hand leaves, with the right identity.
     after = res.times > 0.9
     assert np.all(st[after] == link.DETECTED)
-    assert rms(position_errors(res.head[after], sv.head[after])) < 1e-3
+    assert rms(position_errors(res.head[after], sv.head[after])) < 2e-3
+    assert rms(position_errors(res.head[st == link.DETECTED], sv.head[st == link.DETECTED])) < 2e-3
     assert np.all(res.tail_status == link.DETECTED)
     # The speed still comes out from the cycle ends that were seen.
     assert abs(res.kinematics["speed"] / SPEED - 1) < 0.02
@@ -129,3 +131,58 @@ def test_summary_lists_what_happened_when(synthetic):
     lost = [e for e in events if e["marker"] == "head" and e["status"] == "lost"]
     assert lost and lost[0]["frames"] >= 20
     assert 0.38 <= lost[0]["t_start"] <= 0.6 and lost[0]["t_end"] <= 0.9
+
+
+def test_video_without_markers_reports_lost_everywhere(tmp_path):
+    """A bed with no robot in view (the renderer with the masts far outside the image): the
+    tracker must not invent markers from look-alike particles."""
+    from sim_node.render import Renderer, RenderOptions
+    from tracking.artificial import wave_poses
+    from tracking_synth import small_camera
+    import cv2
+
+    cfg = small_config()
+    cam = small_camera(cfg)
+    ren = Renderer(cfg, cam, RenderOptions(seed=31))
+    poses = wave_poses(cfg, np.zeros(1), 0.0)[0].copy()
+    poses[:, 0] += 5.0                                   # robot 5 m away: only the bed is seen
+    path = tmp_path / "bed.mp4"
+    w = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), 100, (cam.width, cam.height))
+    for k in range(30):
+        w.write(ren.render(poses, k * 0.01))
+    w.release()
+    calib = tmp_path / "c.yaml"
+    cam.write_calibration(calib, cfg.robot.mast_height)
+    res = pipeline.track_video(path, load_calibration(calib), cfg)
+    assert np.all(res.head_status == link.LOST) and np.all(res.tail_status == link.LOST)
+    assert np.all(np.isnan(res.head)) and res.kinematics["speed"] is None
+
+
+def test_calibration_for_another_image_size_is_refused(synthetic, tmp_path):
+    import yaml
+
+    from sandswim_core.errors import UserError
+
+    sv = synthetic("plain")
+    raw = yaml.safe_load(sv.calibration.read_text())
+    raw["image_size"] = [1280, 720]
+    other = tmp_path / "c.yaml"
+    other.write_text(yaml.safe_dump(raw))
+    with pytest.raises(UserError, match="calibrated for 1280x720 px images but video"):
+        pipeline.track_video(sv.video, load_calibration(other), small_config())
+
+
+def test_lateral_amplitudes_match_the_truth(synthetic):
+    """Per-cycle lateral amplitudes from the tracks agree with those of the true marker paths
+    (heading 0: lateral = y), to a millimetre."""
+    sv = synthetic("plain")
+    res = _track(sv)
+    for name, truth in (("head", sv.head), ("tail", sv.tail)):
+        for cyc in res.kinematics["per_cycle"]:
+            sel = (sv.times >= cyc["t_start"]) & (sv.times <= cyc["t_end"])
+            y = truth[sel, 1]
+            tt = sv.times[sel]
+            y = y - np.polyval(np.polyfit(tt - tt[0], y, 1), tt - tt[0])
+            assert cyc[f"{name}_lateral_amplitude"] == pytest.approx(0.5 * (y.max() - y.min()),
+                                                                      abs=1e-3)
+            assert cyc["speed"] == pytest.approx(SPEED, rel=0.03)

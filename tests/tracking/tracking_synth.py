@@ -40,6 +40,9 @@ CASES = {
     "long_hidden": (RenderOptions(seed=17, hands=(HandPass(0.4, 0.85, start=(0.49, 0.12),
                                                            end=(0.49, 0.121), size=0.16),)),
                     None, (), None),
+    # The same with markers of the bed's colour: re-acquisition must not grab a look-alike.
+    "long_hidden_same_colour": (RenderOptions(seed=19, same_color=True, hands=(
+        HandPass(0.4, 0.85, start=(0.49, 0.12), end=(0.49, 0.121), size=0.16),)), None, (), None),
     "colour_hint": (RenderOptions(seed=18, head_color=(40, 90, 235), tail_color=(220, 120, 30)),
                     None, (), {"marker_colors": {"head": "#eb5a28", "tail": [30, 120, 220]}}),
 }
