@@ -145,6 +145,9 @@ def main(argv=None) -> int:
     ap.add_argument("--realtime-priority", type=int, default=50, metavar="P",
                     help="SCHED_FIFO priority of the heartbeat thread and the emulator process "
                          "(1..99, needs root/CAP_SYS_NICE; 0 = normal scheduling); default 50")
+    ap.add_argument("--lock-lead-us", type=int, default=3000, metavar="US",
+                    help="heartbeat phase lock: send each frame this long after its command "
+                         "arrived (0 = free-running heartbeat), default 3000")
     ap.add_argument("--floor-s", type=float, default=20.0, metavar="S",
                     help="first measure the bare pty transport for S seconds (0 = skip), default 20")
     ap.add_argument("--json", metavar="FILE", help="also write the figures as JSON")
@@ -208,7 +211,7 @@ def main(argv=None) -> int:
 
     set_realtime(args.realtime_priority - 1 if args.realtime_priority > 1 else 0)
     hb = Heartbeat(bridge, on_tick=on_tick, spin_us=args.spin_us,
-                   realtime_priority=args.realtime_priority)
+                   realtime_priority=args.realtime_priority, lock_lead_us=args.lock_lead_us)
     cmd = threading.Thread(target=commander, daemon=True)
     cmd.start()
     hb.start()
@@ -232,7 +235,8 @@ def main(argv=None) -> int:
     lat_ms = np.array(latencies, dtype=float) / 1e6
     result = {
         "duration_s": args.duration, "load_processes": n_load,
-        "realtime_priority": args.realtime_priority if hb.realtime else 0, "cpu_count": os.cpu_count(),
+        "realtime_priority": args.realtime_priority if hb.realtime else 0,
+        "lock_lead_us": args.lock_lead_us, "cpu_count": os.cpu_count(),
         "loadavg_at_start": load_avg, "frames_sent": int(sent.size),
         "frames_received": int(arrive.size), "heartbeat_overruns": hb.overruns,
         "sender": _period_stats(sent), "receiver": _period_stats(arrive),

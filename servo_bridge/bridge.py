@@ -272,6 +272,19 @@ def set_realtime(priority: int) -> bool:
     return True
 
 
+def phase_correction(latency_ns: int, lead_ns: int, period_ns: int = FRAME_NS,
+                     gain: float = 0.2, slew_ns: int = 100_000) -> int:
+    """How far (ns, + = later) to move the next heartbeat to lock onto the command stream.
+
+    ``latency_ns`` is how long the command just sent had waited; the lock aims at ``lead_ns``.
+    The error is wrapped into half a period either way (locking onto the *next* command may be
+    the shorter way), scaled by ``gain`` (so arrival jitter is averaged out) and limited to
+    ``slew_ns`` per period, which bounds the period error the lock itself causes.
+    """
+    err = (latency_ns - lead_ns + period_ns // 2) % period_ns - period_ns // 2
+    return int(max(-slew_ns, min(slew_ns, -gain * err)))
+
+
 class Heartbeat:
     """Calls ``bridge.tick()`` every ``period_ns`` on absolute deadlines, in a thread.
 
@@ -279,10 +292,19 @@ class Heartbeat:
     last microseconds before a deadline are spent polling the clock instead of sleeping, which
     cuts the wake-up jitter of a loaded machine at a small CPU cost. Missed deadlines (the
     process was stopped) are skipped, not caught up, and counted in ``overruns``.
+
+    Phase lock (``lock_lead_us`` > 0): a controller publishing every 20 ms on its own clock has
+    an arbitrary phase against the heartbeat, so a command would wait 0..20 ms (a random, per-run
+    latency). The heartbeat instead slews its phase, at most ``lock_slew_us`` per period, until
+    each frame leaves ``lock_lead_us`` after its command arrived; without commands it keeps its
+    period.
     """
 
     def __init__(self, bridge: ServoBridge, on_tick: Callable[[TickResult], None] | None = None,
-                 period_ns: int = FRAME_NS, spin_us: int = 300, realtime_priority: int = 0):
+                 period_ns: int = FRAME_NS, spin_us: int = 300, realtime_priority: int = 0,
+                 lock_lead_us: int = 3000, lock_slew_us: int = 100):
+        self.lock_lead_ns = int(lock_lead_us) * 1000
+        self.lock_slew_ns = int(lock_slew_us) * 1000
         self.realtime_priority = int(realtime_priority)
         self.realtime = False
         self.bridge = bridge
@@ -317,14 +339,18 @@ class Heartbeat:
                 continue
             while clock() < deadline:
                 pass
+            shift = 0
             try:
                 res = self.bridge.tick()
+                if self.lock_lead_ns > 0 and res.latency_ns is not None:
+                    shift = phase_correction(res.latency_ns, self.lock_lead_ns, self.period_ns,
+                                             slew_ns=self.lock_slew_ns)
                 if self.on_tick is not None:
                     self.on_tick(res)
             except Exception:  # a publishing error must not stop the heartbeat
                 log.exception("servo bridge tick failed")
             self.ticks += 1
-            deadline += self.period_ns
+            deadline += self.period_ns + shift
             late = clock() - deadline
             if late > self.period_ns:
                 skipped = late // self.period_ns

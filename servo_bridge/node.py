@@ -15,7 +15,9 @@ last_reply_age_s, and the MCU counters.
 Parameters (read at start): ``port`` (device or symlink), ``baud``, ``failsafe``
 (hold|neutral|limp, host side, after ``stale_after_s`` s without a command), ``watchdog_ms`` and
 ``mcu_failsafe`` (sent to the MCU), ``reply_timeout_s``, ``reconnect_s``,
-``realtime_priority`` (SCHED_FIFO for the heartbeat thread). On a loaded machine the period stays
+``realtime_priority`` (SCHED_FIFO for the heartbeat thread), ``lock_lead_us`` (the heartbeat
+slews its phase so each frame leaves this long after its command arrived: a small, constant
+command latency instead of a random 0..20 ms one; 0 = free-running). On a loaded machine the period stays
 within a fraction of a millisecond only if every thread that can hold the GIL is real-time too
 (else the heartbeat waits for a preempted GIL holder): run the bridge's process under
 ``chrt -f 50`` (see bench/bridge_timing.py for the figures).
@@ -48,7 +50,8 @@ class ServoBridgeNode(Node):
     def __init__(self, cfg: RunConfig, port: str = "/dev/ttyUSB0", baud: int = 115200,
                  failsafe: str = "hold", stale_after_s: float = 0.1, watchdog_ms: int = 100,
                  mcu_failsafe: str = "neutral", reply_timeout_s: float = 0.5,
-                 reconnect_s: float = 0.5, realtime_priority: int = 0, **kwargs):
+                 reconnect_s: float = 0.5, realtime_priority: int = 0, lock_lead_us: int = 3000,
+                 **kwargs):
         super().__init__("servo_bridge", **kwargs)
         p = {
             "port": self.declare_parameter("port", port).value,
@@ -66,6 +69,10 @@ class ServoBridgeNode(Node):
             "realtime_priority": declare_ranged(
                 self, "realtime_priority", int(realtime_priority), 0, 99,
                 "SCHED_FIFO priority of the heartbeat thread (0 = normal; needs CAP_SYS_NICE)").value,
+            "lock_lead_us": declare_ranged(
+                self, "lock_lead_us", int(lock_lead_us), 0, 15000,
+                "phase-lock the heartbeat to send each frame this long (us) after its command "
+                "arrives; 0 = free-running").value,
         }
         for key in ("failsafe", "mcu_failsafe"):
             Failsafe.parse(p[key])          # ValueError naming the allowed values
@@ -89,7 +96,8 @@ class ServoBridgeNode(Node):
         self.last_diag: tuple[int, str, dict] | None = None
         self.create_timer(1.0, self.publish_diagnostics)
         self.heartbeat = Heartbeat(self.bridge, on_tick=self._on_tick,
-                                   realtime_priority=p["realtime_priority"]).start()
+                                   realtime_priority=p["realtime_priority"],
+                                   lock_lead_us=p["lock_lead_us"]).start()
 
     # -- ROS callbacks ---------------------------------------------------------------------
     def _on_command(self, msg: JointState) -> None:

@@ -6,7 +6,7 @@ import pytest
 
 from sandswim_core.config import default_config
 from servo_bridge import protocol as P
-from servo_bridge.bridge import ServoBridge, make_config_msg
+from servo_bridge.bridge import ServoBridge, make_config_msg, phase_correction
 from servo_bridge.calibration import ServoCalibration
 from servo_bridge.cd4017 import layout_from_config, pulses_from_edges
 from servo_bridge.emulator import McuCore, McuEmulator
@@ -175,3 +175,23 @@ def test_twelve_servos_on_two_counters():
     assert st.frames_ok == 1 and st.rejected == 0              # 9 x 1500 + 3000 <= 20000
     st = statuses(core.receive(P.encode_frame(2, [2400] * 12), 0))[-1]
     assert st.frames_ok == 1 and st.rejected == 1              # 9 x 2400 > 20000 - 3000
+
+
+def test_phase_lock_converges_to_the_lead_with_bounded_slew():
+    """Simulated: commands every 20 ms at phase 7.3 ms; the heartbeat starts at phase 0."""
+    period, lead = 20 * MS, 3 * MS
+    tick, cmd_phase = 0, 7_300_000
+    lat = []
+    for k in range(400):
+        # the newest command at or before this tick
+        last_cmd = ((tick - cmd_phase) // period) * period + cmd_phase
+        latency = tick - last_cmd
+        lat.append(latency)
+        shift = phase_correction(latency, lead, period)
+        assert abs(shift) <= 100_000                       # period error from the lock <= 0.1 ms
+        tick += period + shift
+    assert abs(lat[0] - 12_700_000) < 1000                 # started 12.7 ms late
+    assert all(abs(x - lead) < 50_000 for x in lat[-50:])  # locked at 3 ms
+    assert phase_correction(19 * MS, lead, period) > 0     # just missed: wait a little longer
+    assert phase_correction(4 * MS, lead, period) < 0      # waited too long: come earlier
+    assert phase_correction(lead, lead, period) == 0
