@@ -11,8 +11,10 @@ FRAME it accepts). Busy-loop processes load every other core. Prints:
   FRAME arrivals at the emulator): p50 / p99 / max, and the p99 / max of |period - 20 ms|
   (target: p99 error < 0.5 ms);
 * command-to-bytes latency: from ``bridge.command()`` to the write of the FRAME carrying it.
-  With a fixed 20 ms heartbeat this is 0..20 ms by design (the MCU latches frames on its own
-  20 ms period anyway); its spread shows the scheduling delay on top.
+  The heartbeat phase-locks onto the command stream (``--lock-lead-us``, default 3000), so this
+  settles near 3 ms; a command delayed past its frame waits one more period (the p99 shows
+  how often). ``--lock-lead-us 0`` gives the free-running heartbeat, where it is a constant
+  but arbitrary 0..20 ms set by the two clocks' phase.
 * frames lost / corrupted on the way (sequence gaps, CRC errors at the emulator);
 * the bare pty transport's own jitter (``--floor-s``): a real-time writer and reader with no
   bridge at all. A pty delivers bytes through a kernel worker thread of normal priority, so on a
