@@ -34,7 +34,24 @@ RATES = {"/joint_commands": 50, "/servo_frames": 50, "/joint_states": 50,
          "/tracking/head": 100, "/tracking/tail": 100, "/diagnostics": 1}
 
 
-def _payloads(width: int, height: int):
+def _image(width: int, height: int, kind: str):
+    """A camera frame: ``rendered`` (the simulator's overhead view: textured bed, masts, sensor
+    noise; compresses about 10 %) or ``random`` (incompressible noise)."""
+    import numpy as np
+
+    if kind == "random":
+        return np.random.default_rng(0).integers(0, 255, (height, width, 3), dtype=np.uint8)
+    from sandswim_core.config import default_config
+    from sim_node.render import Camera, Renderer, RenderOptions
+    from tracking.artificial import wave_poses
+
+    cfg = default_config()
+    ren = Renderer(cfg, Camera.default_for(cfg).with_resolution(width, height),
+                   RenderOptions(seed=1))
+    return ren.render(wave_poses(cfg, np.zeros(1), 0.0)[0], 0.0)
+
+
+def _payloads(width: int, height: int, image_kind: str = "rendered"):
     """Exact-length CDR of one message per topic (stamps patched per send)."""
     import numpy as np
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -52,7 +69,7 @@ def _payloads(width: int, height: int):
     diag.status = [DiagnosticStatus(level=b"\x00", name=f"sandswim: node{i}", message="ok",
                                     values=[KeyValue(key="frames_per_s", value="50.0")])
                    for i in range(4)]
-    img = np.random.default_rng(0).integers(0, 255, (height, width, 3), dtype=np.uint8)
+    img = _image(width, height, image_kind)
     return {
         T.JOINT_COMMANDS: cdr(mc.joint_state(T.joint_names(6), np.ones(6), 1), T.JOINT_COMMANDS),
         T.SERVO_FRAMES: cdr(mc.uint16_array([1500] * 6), T.SERVO_FRAMES),
@@ -81,7 +98,7 @@ def role_publisher(args) -> int:
 
     rclpy.init()
     node = rclpy.create_node("bench_graph")
-    payloads = _payloads(*args.size)
+    payloads = _payloads(*args.size, args.image)
     rates = dict(RATES, **{T.CAMERA_IMAGE: args.fps})
     pubs = {t: node.create_publisher(T.msg_class(T.TOPICS[t].type), t, T.qos_for(t))
             for t in payloads}
@@ -159,7 +176,8 @@ def _self(role: str, args, env) -> subprocess.Popen:
         env = {k: v for k, v in env.items() if k != "FASTRTPS_DEFAULT_PROFILES_FILE"}
     w, h = args.size
     return subprocess.Popen([sys.executable, __file__, "--role", role, "--duration",
-                             str(args.duration), "--fps", str(args.fps), "--size", f"{w}x{h}"],
+                             str(args.duration), "--fps", str(args.fps), "--size", f"{w}x{h}",
+                             "--image", args.image],
                             env=env, stdout=subprocess.PIPE, text=True)
 
 
@@ -180,7 +198,11 @@ def main() -> int:
     parser.add_argument("--fps", type=float, default=100.0, help="camera frames per second")
     parser.add_argument("--size", type=lambda s: tuple(int(v) for v in s.split("x")),
                         default=(640, 480), help="image WxH (bgr8), default 640x480")
-    parser.add_argument("--compression", choices=("zstd", "lz4", "none"), default="zstd")
+    parser.add_argument("--compression", choices=("zstd", "lz4", "none"), default=None,
+                        help="recorder chunk compression (default: sandswim record's default)")
+    parser.add_argument("--image", choices=("rendered", "random"), default="rendered",
+                        help="camera frame content: the simulator's rendered view (default) or "
+                             "incompressible noise")
     parser.add_argument("--json", action="store_true")
     parser.add_argument("--publisher-default-dds", action="store_true",
                         help="run the graph publisher with Fast DDS's built-in transports (shows the "
@@ -202,11 +224,12 @@ def main() -> int:
 
         apply_large_sample_profile(env)
     w, h = args.size
-    result = {"image": f"{w}x{h} bgr8", "fps": args.fps, "duration_s": args.duration,
-              "compression": args.compression}
+    result = {"image": f"{w}x{h} bgr8 {args.image}", "fps": args.fps,
+              "duration_s": args.duration, "compression": args.compression or "default"}
     with tempfile.TemporaryDirectory() as tmp:
         bag = Path(tmp) / "bench.mcap"
-        rec = subprocess.Popen([SANDSWIM, "record", "--compression", args.compression, str(bag),
+        comp = ["--compression", args.compression] if args.compression else []
+        rec = subprocess.Popen([SANDSWIM, "record", *comp, str(bag),
                                 *RATES, "/camera/image_raw", "/sandswim/run_config"],
                                env=env, stdout=subprocess.PIPE, text=True)
         pub = _self("publisher", args, env)
@@ -253,7 +276,7 @@ def main() -> int:
     r, p = result["record"], result["play"]
     dds = "built-in" if args.publisher_default_dds else "large-sample profile"
     print(f"graph: {result['image']} at {args.fps:g} fps + control/tracking topics, "
-          f"{args.duration:g} s, chunk compression {args.compression}, publisher DDS {dds}")
+          f"{args.duration:g} s, chunk compression {result['compression']}, publisher DDS {dds}")
     print(f"record: sent {r['sent_msgs_per_s']:.0f} msg/s; recorded {r['recorded_msgs_per_s']:.0f} "
           f"msg/s, {r['recorded_MB_per_s']:.1f} MB/s; lost {r['lost_fraction'] * 100:.2f} %; "
           f"recorder CPU {r['recorder_cpu_s_per_s'] * 100:.0f} % of a core; file "
