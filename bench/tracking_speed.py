@@ -9,7 +9,9 @@ container), encodes it to MP4 (mp4v), then measures with OpenCV limited to one t
 
     .venv/bin/python bench/tracking_speed.py [--frames 200] [--hard] [--json]
 
-``--hard`` turns on uneven/flickering light, JPEG, motion blur and the tether wire.
+``--hard`` turns on uneven/flickering light, JPEG, motion blur and the tether wire. Figures
+are given per wall-clock second and per CPU-second of this (single-threaded) process: on a
+shared, loaded machine the second is the fair one-core figure.
 """
 from __future__ import annotations
 
@@ -55,9 +57,9 @@ def main(argv=None) -> int:
                         speed=0.05, progress=not args.json)
         calib = load_calibration(sv.calibration)
 
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         frames = [(f.t, f.image) for f in VideoReader(sv.video)]
-        decode_s = time.perf_counter() - t0
+        decode_s, decode_cpu = time.perf_counter() - t0, time.process_time() - c0
 
         # Warm-up (numba compilation is cached on disk, but the first call loads it).
         warm = link.FrameTracker(calib, cfg)
@@ -66,20 +68,22 @@ def main(argv=None) -> int:
 
         tracker = link.FrameTracker(calib, cfg)
         per = []
+        c0 = time.process_time()
         for t, img in frames:
             a = time.perf_counter()
             obs = tracker.update(img, t)
             per.append(time.perf_counter() - a)
+        track_cpu = time.process_time() - c0
         per = np.array(per)
         detected = sum(o.status == link.DETECTED for o in obs.values())
 
         tracker = link.FrameTracker(calib, cfg)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         n = 0
         for fr in VideoReader(sv.video):
             tracker.update(fr.image, fr.t)
             n += 1
-        e2e_s = time.perf_counter() - t0
+        e2e_s, e2e_cpu = time.perf_counter() - t0, time.process_time() - c0
 
     steady = per[1:]
     out = {
@@ -91,19 +95,27 @@ def main(argv=None) -> int:
         "track_ms_median": float(np.median(steady) * 1e3),
         "track_ms_p99": float(np.percentile(steady, 99) * 1e3),
         "first_frame_ms": float(per[0] * 1e3),
+        "track_fps_cpu": float(len(frames) / track_cpu),
         "decode_fps": float(len(frames) / decode_s),
+        "decode_fps_cpu": float(len(frames) / decode_cpu),
         "end_to_end_fps": float(n / e2e_s),
+        "end_to_end_fps_cpu": float(n / e2e_cpu),
+        "load_average_1min": float(os.getloadavg()[0]),
+        "cpu_count": os.cpu_count(),
         "markers_detected_last_frame": int(detected),
         "target_fps": 300,
     }
     if args.json:
         print(json.dumps(out))
     else:
-        print(f"1280x720, {out['frames']} frames, one OpenCV thread{', hard case' if args.hard else ''}")
-        print(f"  tracker alone : {out['track_fps']:8.1f} frames/s  (median {out['track_ms_median']:.2f} ms, "
-              f"p99 {out['track_ms_p99']:.2f} ms, first frame {out['first_frame_ms']:.1f} ms)")
-        print(f"  decode alone  : {out['decode_fps']:8.1f} frames/s  (FFmpeg mp4v)")
-        print(f"  decode + track: {out['end_to_end_fps']:8.1f} frames/s")
+        print(f"1280x720, {out['frames']} frames, one OpenCV thread{', hard case' if args.hard else ''}"
+              f" (load average {out['load_average_1min']:.1f} on {out['cpu_count']} CPUs)")
+        print("                  wall-clock      per CPU-second")
+        print(f"  tracker alone : {out['track_fps']:8.1f} fps    {out['track_fps_cpu']:8.1f} fps  "
+              f"(median {out['track_ms_median']:.2f} ms, p99 {out['track_ms_p99']:.2f} ms, "
+              f"first frame {out['first_frame_ms']:.1f} ms)")
+        print(f"  decode alone  : {out['decode_fps']:8.1f} fps    {out['decode_fps_cpu']:8.1f} fps  (FFmpeg mp4v)")
+        print(f"  decode + track: {out['end_to_end_fps']:8.1f} fps    {out['end_to_end_fps_cpu']:8.1f} fps")
         print(f"  target        : {out['target_fps']} frames/s for the tracker")
     return 0
 

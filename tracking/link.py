@@ -141,10 +141,13 @@ class FrameTracker:
         if c.score < self.params.min_score:
             return False
         if st.colour is not None and st.n_det >= 3:
-            nc, ns = float(np.linalg.norm(c.colour)), float(np.linalg.norm(st.colour))
+            a, b = c.colour, st.colour
+            nc = math.sqrt(a[0] * a[0] + a[1] * a[1] + a[2] * a[2])
+            ns = math.sqrt(b[0] * b[0] + b[1] * b[1] + b[2] * b[2])
             if nc <= 0 or ns <= 0:
                 return False
-            if float(np.linalg.norm(c.colour / nc - st.colour / ns)) > self.params.colour_tol:
+            dc = math.sqrt(sum((a[k] / nc - b[k] / ns) ** 2 for k in range(3)))
+            if dc > self.params.colour_tol:
                 return False
             lo, hi = self.params.brightness_range
             if not lo <= nc / ns <= hi:
@@ -301,7 +304,8 @@ class FrameTracker:
         h, tl = found["head"], found["tail"]
         if h is None or tl is None:
             return
-        d = self._world(h.xy) - self._world(tl.xy)
+        wh, wt = self.calib.image_to_world(np.array([h.xy, tl.xy]))
+        d = wh - wt
         if not self.by_colour and float(np.dot(d, self.travel)) < 0:
             found["head"], found["tail"] = tl, h
             sh, stt = self.states["head"], self.states["tail"]

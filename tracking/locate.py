@@ -47,6 +47,8 @@ class Candidate:
 def local_maxima(feat: np.ndarray, min_dist: int, threshold: float, max_n: int
                  ) -> list[tuple[int, int, float]]:
     """Up to ``max_n`` local maxima (x, y, value) above ``threshold``, strongest first."""
+    if max_n <= 3:
+        return _few_maxima(feat, min_dist, threshold, max_n)
     k = 2 * max(int(min_dist), 1) + 1
     dil = cv2.dilate(feat, cv2.getStructuringElement(cv2.MORPH_RECT, (k, k)))
     ys, xs = np.nonzero((feat >= dil) & (feat > threshold))
@@ -61,6 +63,25 @@ def local_maxima(feat: np.ndarray, min_dist: int, threshold: float, max_n: int
             out.append((x, y, v))
         if len(out) >= max_n:
             break
+    return out
+
+
+def _few_maxima(feat: np.ndarray, min_dist: int, threshold: float, max_n: int
+                ) -> list[tuple[int, int, float]]:
+    """The few-maxima case by repeated ``minMaxLoc`` and suppression (much cheaper)."""
+    work = feat.copy() if max_n > 1 else feat
+    h, w = feat.shape
+    d = max(int(min_dist), 1)
+    out: list[tuple[int, int, float]] = []
+    for _ in range(max_n):
+        _, v, _, (x, y) = cv2.minMaxLoc(work)
+        if v <= threshold:
+            break
+        # A maximum on the window edge is the flank of something outside: not a blob centre.
+        if 0 < x < w - 1 and 0 < y < h - 1:
+            out.append((int(x), int(y), float(v)))
+        if max_n > 1:
+            work[max(y - d, 0):y + d + 1, max(x - d, 0):x + d + 1] = 0.0
     return out
 
 
