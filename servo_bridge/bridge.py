@@ -128,7 +128,7 @@ class ServoBridge:
         self._need_config = True
         self._config_sent_ns = -CONFIG_RETRY_NS
         self._was_open = False
-        self._sends: collections.deque[int] = collections.deque()
+        self._sends: collections.deque[int] = collections.deque(maxlen=500)
         self.frames_sent = 0
         self.last_status: P.StatusMsg | None = None
         self.last_reply_ns: int | None = None

@@ -105,11 +105,14 @@ class McuCore:
             self.rejected += 1
 
     def _configure(self, cfg: P.ConfigMsg) -> None:
-        if not 0 < cfg.gap_us < cfg.frame_us or cfg.max_us >= cfg.frame_us:
+        layout = CounterLayout(cfg.counter_channels, cfg.max_us, cfg.gap_us, cfg.frame_us)
+        if (not 0 < cfg.gap_us < cfg.frame_us or cfg.max_us >= cfg.frame_us
+                or any(p < cfg.min_us or p > cfg.max_us for p in cfg.neutral_us)
+                or frame_violation(cfg.neutral_us, layout) is not None):
             self.rejected += 1
             return
         self.config = cfg
-        self.layout = CounterLayout(cfg.counter_channels, cfg.max_us, cfg.gap_us, cfg.frame_us)
+        self.layout = layout
         self.watchdog = P.Watchdog.WAITING
         self._latest = self._held = None
         self._last_frame_ns = None
@@ -361,7 +364,10 @@ class McuEmulator:
             if end is not None and now >= end:
                 return
             if now >= next_period:
-                self.tick(next_period)
+                try:
+                    self.tick(next_period)
+                except Exception:  # a callback's error must not stop the emulated MCU
+                    log.exception("emulator period failed")
                 next_period += self.frame_ns
                 if now - next_period > self.frame_ns:       # fell behind (suspended): skip
                     next_period = now + self.frame_ns
@@ -386,7 +392,10 @@ class McuEmulator:
                     time.sleep(0.002)
                     continue
                 if data:
-                    self.feed(data, self.clock())
+                    try:
+                        self.feed(data, self.clock())
+                    except Exception:  # pragma: no cover - the core never raises on input
+                        log.exception("emulator receive failed")
 
 
 def pulses_of(schedules: Sequence[OutputFrame]) -> list[tuple[int, ...] | None]:

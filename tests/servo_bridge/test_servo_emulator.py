@@ -195,3 +195,13 @@ def test_phase_lock_converges_to_the_lead_with_bounded_slew():
     assert phase_correction(19 * MS, lead, period) > 0     # just missed: wait a little longer
     assert phase_correction(4 * MS, lead, period) < 0      # waited too long: come earlier
     assert phase_correction(lead, lead, period) == 0
+
+
+def test_config_with_unusable_neutral_is_rejected():
+    core = McuCore()
+    bad = P.ConfigMsg(100, P.Failsafe.NEUTRAL, 3000, 600, 2400, (6,), (1500,) * 5 + (2500,))
+    st = statuses(core.receive(P.encode_message(bad, 0), 0))[-1]
+    assert st.rejected == 1 and not st.configured
+    tight = P.ConfigMsg(100, P.Failsafe.NEUTRAL, 3000, 600, 2400, (9,), (2400,) * 9)
+    st = statuses(core.receive(P.encode_message(tight, 1), 0))[-1]
+    assert st.rejected == 2 and not st.configured
