@@ -28,7 +28,7 @@ import numpy as np
 
 from sim_node.effects import Effect, effect
 
-from .observables import recording_sigma
+from .observables import noise_sigma, recording_sigma
 from .recording import Recording
 from .replay import Replayer, effect_key, residual
 
@@ -58,10 +58,26 @@ class Problem:
         self.recordings = list(recordings)
         self.replayer = replayer or Replayer(self.recordings)
         self.sigma = np.array(sigmas if sigmas is not None
-                              else [recording_sigma(r) for r in self.recordings])
+                              else [self._noise(i) for i in range(len(self.recordings))])
         self.fast = fast
         self._evals: dict[tuple, Eval] = {}
         self.counts = np.array([2 * (r.head_t.size + r.tail_t.size) for r in self.recordings])
+
+    def _noise(self, i: int) -> float:
+        """Tracking noise (m) of run ``i``: the high-frequency content of the measured tracks,
+        or of their residual from the nominal replay if smaller (the servos' 20 ms command
+        staircase puts real jerk into the tracks; the replay has it too, so the residual's
+        third differences are closer to the noise alone)."""
+        rec = self.recordings[i]
+        raw = recording_sigma(rec)
+        try:
+            res = residual(rec, self.replayer.predict(i, [], fast=True))
+        except (FloatingPointError, ValueError):
+            return raw
+        if not (np.all(np.isfinite(res.head)) and np.all(np.isfinite(res.tail))):
+            return raw
+        rs = math.sqrt(0.5 * (noise_sigma(res.head) ** 2 + noise_sigma(res.tail) ** 2))
+        return min(raw, rs)
 
     @property
     def n_runs(self) -> int:

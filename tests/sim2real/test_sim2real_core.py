@@ -21,13 +21,16 @@ def rec():
     return make_recording(1.5, cycles=2, noise=0.0, seed=0)
 
 
-def test_noise_sigma_recovers_white_noise_on_a_swimming_track(rec):
-    rng = np.random.default_rng(3)
-    for sigma in (0.0003, 0.001):
-        noisy = rec.head + rng.normal(0, sigma, rec.head.shape)
-        assert noise_sigma(noisy) == pytest.approx(sigma, rel=0.12)
-    # the motion itself is not mistaken for noise
-    assert noise_sigma(rec.head) < 0.00015
+def test_noise_is_estimated_from_the_data(rec):
+    from sim2real.candidates import Problem
+
+    for sigma, seed in ((0.0003, 5), (0.001, 6)):
+        noisy = make_recording(1.5, cycles=2, noise=sigma, seed=seed)
+        # from the residual of the nominal replay: the servo staircase's jerk cancels
+        assert Problem([noisy]).sigma[0] == pytest.approx(sigma, rel=0.15)
+        # from the raw tracks: an upper bound (the staircase adds real jerk)
+        assert noise_sigma(noisy.head) >= 0.9 * sigma
+    assert Problem([rec]).sigma[0] < 0.00012      # noise-free: the model-resolution floor
 
 
 def test_rigid_align_undoes_a_placement_error(rec):
