@@ -292,6 +292,13 @@ def simulate(cfg: RunConfig, commands_t: Sequence[float] | np.ndarray,
     return _result(sim, samples, ct, cm, time.perf_counter() - wall0)
 
 
+def warm_up(cfg: RunConfig) -> None:
+    """Compile (or load from cache) the numba kernels with a tiny run, so timings that follow
+    measure simulation only."""
+    n = cfg.wave.motors
+    simulate(cfg, np.array([0.0]), np.full((1, n), 0.01), t_end=0.004, output_dt=0.002)
+
+
 def _result(sim: Simulator, s: dict, ct: np.ndarray, cm: np.ndarray, wall: float) -> SimResult:
     pose = segment_poses(sim.body, s["head_pose"], s["joint_angle"])
     head, tail = sim.markers(pose)

@@ -1,0 +1,250 @@
+"""``sandswim sim-run``: batch simulation without a ROS graph (CONTRACT §7).
+
+One bag per frequency (``DIR/sim_f<F>Hz.mcap``, the CONTRACT §3/§4 topics including tracking from
+the simulated masts at the camera rate and the ``/sim/...`` ground truth, on sim time) and
+``DIR/summary.json``. The functions here are also what ``sandswim demo`` and benchmarks call.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import math
+import sys
+import time
+from pathlib import Path
+
+from ._common import add_config_arg, float_list
+
+log = logging.getLogger("sandswim.sim_run")
+
+DESCRIPTION = """\
+Simulate the robot of the run configuration swimming with the travelling wave of Eq. 3 at one
+or more frequencies, as fast as the computer allows (no ROS graph). Each run ramps the wave in
+over wave.ramp_cycles cycles, then swims --cycles whole cycles; speed, wavelength and eta are
+measured on those cycles (CONTRACT §2) from the simulated body.
+
+Physics: rft (resistive force theory, preset medium.preset, quasi-static body) or dem (needs the
+DEM medium package). Effects (CONTRACT §8) change the simulated robot, e.g.
+  --effect servo_speed_limit=4.6 --effect joint_offset.joint=3,joint_offset.offset=0.1
+NAME=VALUE sets the effect's main parameter, NAME.PARAM=VALUE any parameter. Known effects:
+{effects}
+
+Writes DIR/sim_f<F>Hz.mcap per frequency (rosbag2 MCAP: /sandswim/run_config, /joint_commands,
+/joint_states, /tracking/head, /tracking/tail, /sim/segment_poses, /sim/joint_torques,
+/sim/body_pose, /clock) and DIR/summary.json (per run: frequency Hz, speed m/s, eta,
+wavelength m, torque_amplitude per joint N m, wall_time_s, sim_time_s).
+"""
+
+
+def register(sub) -> None:
+    from sim_node.effects import describe_effects
+
+    p = sub.add_parser("sim-run", help="simulate runs without ROS; bags + summary.json",
+                       description=DESCRIPTION.format(effects=describe_effects()),
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_config_arg(p)
+    p.add_argument("--frequency", type=float_list, default=None, metavar="F1,F2,...",
+                   help="wave frequencies in Hz, each in (0, 20] (default: wave.frequency)")
+    p.add_argument("--cycles", type=int, default=3, metavar="C",
+                   help="whole wave cycles measured after the ramp, >= 1 (default 3)")
+    p.add_argument("--physics", choices=("rft", "dem"), default=None,
+                   help="medium model (default: medium.model of the config)")
+    p.add_argument("--effect", action="append", default=[], metavar="NAME=VALUE,...",
+                   help="physics effect(s) to switch on; repeatable")
+    p.add_argument("--out", required=True, metavar="DIR", help="output directory (created)")
+    p.add_argument("--no-bags", action="store_true", help="write summary.json only")
+    p.add_argument("--dt", type=float, default=None, metavar="S",
+                   help="integration step in s, [1e-5, 0.02] (default 0.002)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=run)
+
+
+# --------------------------------------------------------------------------------------------
+# Bag writing
+# --------------------------------------------------------------------------------------------
+def _pose_msg(x: float, y: float, heading: float):
+    from geometry_msgs.msg import Pose
+
+    p = Pose()
+    p.position.x, p.position.y = float(x), float(y)
+    p.position.z = 0.0
+    p.orientation.z = math.sin(0.5 * heading)
+    p.orientation.w = math.cos(0.5 * heading)
+    return p
+
+
+def run_config_yaml(cfg, physics: str, effects, frequency: float) -> str:
+    """The run configuration as recorded: the config itself with the wave frequency of this
+    run and a ``sim_run`` section saying how it was simulated (physics, effects)."""
+    import yaml
+
+    raw = dict(cfg.raw)
+    raw["wave"] = dict(raw["wave"], frequency=float(frequency))
+    raw["sim_run"] = {"physics": physics, "effects": [e.to_dict() for e in effects]}
+    return yaml.safe_dump(raw, sort_keys=False)
+
+
+def write_sim_bag(path: Path, res, commands_t, commands, config_yaml: str) -> dict:
+    """Write one simulated run as a rosbag2 MCAP on sim time (t = 0 at the run start).
+
+    Returns ``{topic: message count}``.
+    """
+    from geometry_msgs.msg import PoseArray, PoseStamped
+
+    from sandswim_ros import msgconv
+    from sandswim_ros import topics as T
+    from sandswim_ros.bag import BagWriter
+
+    names = T.joint_names(res.n_joints)
+    z = float(res.cfg.robot.mast_height)
+    counts: dict[str, int] = {}
+
+    def put(w, topic, msg, ns):
+        w.write(topic, msg, ns)
+        counts[topic] = counts.get(topic, 0) + 1
+
+    with BagWriter(path) as w:
+        put(w, T.RUN_CONFIG, msgconv.string_msg(config_yaml), 0)
+        # merge the 20 ms command frames and the camera-rate samples in time order
+        cmd_ns = [msgconv.seconds_to_ns(t) for t in commands_t]
+        out_ns = [msgconv.seconds_to_ns(t) for t in res.t]
+        i = 0
+        for k, ns in enumerate(out_ns):
+            while i < len(cmd_ns) and cmd_ns[i] <= ns:
+                put(w, T.JOINT_COMMANDS, msgconv.joint_state(names, commands[i], cmd_ns[i]), cmd_ns[i])
+                i += 1
+            put(w, T.CLOCK, msgconv.clock_msg(ns), ns)
+            put(w, T.JOINT_STATES, msgconv.joint_state(
+                names, res.joint_angle[k], ns, velocities=res.joint_rate[k],
+                efforts=res.torque[k]), ns)
+            put(w, T.TRACKING_HEAD, msgconv.point_stamped(*res.head_xy[k], z, ns), ns)
+            put(w, T.TRACKING_TAIL, msgconv.point_stamped(*res.tail_xy[k], z, ns), ns)
+            poses = PoseArray()
+            poses.header.stamp = msgconv.ns_to_stamp(ns)
+            poses.header.frame_id = "container"
+            poses.poses = [_pose_msg(*p) for p in res.segment_pose[k]]
+            put(w, T.SIM_SEGMENT_POSES, poses, ns)
+            put(w, T.SIM_JOINT_TORQUES, msgconv.joint_state(
+                names, res.joint_angle[k], ns, efforts=res.torque[k]), ns)
+            body = PoseStamped()
+            body.header.stamp = msgconv.ns_to_stamp(ns)
+            body.header.frame_id = "container"
+            body.pose = _pose_msg(res.body_xy[k, 0], res.body_xy[k, 1], res.heading[k])
+            put(w, T.SIM_BODY_POSE, body, ns)
+        while i < len(cmd_ns):
+            put(w, T.JOINT_COMMANDS, msgconv.joint_state(names, commands[i], cmd_ns[i]), cmd_ns[i])
+            i += 1
+    return counts
+
+
+# --------------------------------------------------------------------------------------------
+# Batch
+# --------------------------------------------------------------------------------------------
+def bag_name(frequency: float) -> str:
+    return f"sim_f{frequency:.3f}Hz.mcap"
+
+
+def eta_fit(runs: list[dict]) -> dict:
+    """Least-squares line through the origin of speed against frequency: slope (m) and
+    eta = slope / mean wavelength (the seed's Fig. 7 fit)."""
+    f = [r["frequency"] for r in runs]
+    v = [r["speed"] for r in runs]
+    lam = sum(r["wavelength"] for r in runs) / len(runs)
+    slope = sum(a * b for a, b in zip(f, v)) / sum(a * a for a in f)
+    return {"slope_m": slope, "mean_wavelength": lam, "eta": slope / lam}
+
+
+def simulate_sweep(cfg, frequencies, cycles: int = 3, physics: str | None = None, effects=(),
+                   out: Path | None = None, bags: bool = True, dt: float | None = None,
+                   progress: bool = True) -> dict:
+    """Simulate each frequency, write bags (if ``bags``) and ``summary.json`` into ``out``.
+
+    Returns the summary dict (also written): ``runs`` (one dict per frequency) and ``fit``.
+    Each run dict carries a ``_result`` entry (the SimResult) that is not written to JSON.
+    """
+    from tqdm import tqdm
+
+    from sandswim_core.errors import UserError
+    from sim_node.runs import run_duration, wave_commands
+    from sim_node.metrics import run_metrics
+    from sim_node.simulate import DEFAULT_DT, simulate, warm_up
+
+    physics = physics or cfg.medium.model
+    effects = list(effects)
+    freqs = [float(f) for f in frequencies]
+    for f in freqs:
+        if not (0 < f <= 20 and math.isfinite(f)):
+            raise UserError(f"--frequency {f:g}: must be in (0, 20] Hz")
+    if not (isinstance(cycles, int) and 1 <= cycles <= 1000):
+        raise UserError(f"--cycles {cycles!r}: must be a whole number in [1, 1000]")
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+    if physics == "rft":
+        warm_up(cfg)   # numba compile / cache load, kept out of wall_time_s
+    runs = []
+    bar = tqdm(freqs, desc="sim-run", unit="run", file=sys.stderr, disable=not progress)
+    for f in bar:
+        bar.set_postfix_str(f"{f:g} Hz")
+        duration = run_duration(cfg, f, cycles)
+        ct, cm = wave_commands(cfg, f, duration)
+        wall0 = time.perf_counter()
+        res = simulate(cfg, ct, cm, effects=effects, physics=physics, t_end=duration,
+                       dt=dt if dt is not None else DEFAULT_DT)
+        wall = time.perf_counter() - wall0
+        m = run_metrics(res, f, cfg.wave.ramp_cycles)
+        entry = {"frequency": f, "speed": m.speed, "eta": m.eta, "wavelength": m.wavelength,
+                 "torque_amplitude": m.torque_amplitude, "wall_time_s": wall,
+                 "sim_time_s": res.sim_time_s, "lateral_speed": m.lateral_speed,
+                 "amplitude": m.amplitude, "amplitude_ratio": m.amplitude_ratio,
+                 "torque_peak": m.torque_peak, "cycles": m.cycles,
+                 "window_s": list(m.window_s), "max_residual": m.max_residual,
+                 "realtime_factor": res.sim_time_s / wall if wall > 0 else None}
+        if out is not None and bags:
+            path = out / bag_name(f)
+            counts = write_sim_bag(path, res, ct, cm, run_config_yaml(cfg, physics, effects, f))
+            entry["bag"] = path.name
+            entry["messages"] = counts
+        log.info("%.3f Hz: v = %.4f m/s, eta = %.3f, lambda = %.3f m, peak torque %.3f N m, "
+                 "%.1fx real time", f, m.speed, m.eta, m.wavelength, m.torque_peak,
+                 entry["realtime_factor"] or 0.0)
+        entry["_result"] = res
+        entry["_commands"] = (ct, cm)
+        runs.append(entry)
+    summary = {"physics": physics, "effects": [e.to_dict() for e in effects],
+               "cycles": cycles, "config": cfg.raw,
+               "runs": runs, "fit": eta_fit(runs)}
+    if out is not None:
+        clean = dict(summary, runs=[{k: v for k, v in r.items() if not k.startswith("_")}
+                                    for r in runs])
+        (out / "summary.json").write_text(json.dumps(clean, indent=2) + "\n")
+    return summary
+
+
+def run(args) -> int:
+    from sandswim_core.errors import UserError
+    from sim_node.effects import parse_effects
+
+    from ._common import config_from_args
+
+    cfg = config_from_args(args)
+    effects = parse_effects(args.effect)
+    freqs = args.frequency if args.frequency else [cfg.wave.frequency]
+    if args.dt is not None and not (1e-5 <= args.dt <= 0.02):
+        raise UserError(f"--dt {args.dt:g}: must be in [1e-05, 0.02] s")
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise UserError(f"--out {out}: exists and is not a directory")
+    summary = simulate_sweep(cfg, freqs, cycles=args.cycles, physics=args.physics,
+                             effects=effects, out=out, bags=not args.no_bags, dt=args.dt,
+                             progress=not args.quiet)
+    for r in summary["runs"]:
+        amps = ", ".join(f"{a:.3f}" for a in r["torque_amplitude"])
+        print(f"f = {r['frequency']:g} Hz: speed {r['speed']:.4f} m/s, eta {r['eta']:.3f}, "
+              f"lambda {r['wavelength']:.3f} m, torque amplitudes [{amps}] N m, "
+              f"{r['sim_time_s']:.2f} s simulated in {r['wall_time_s']:.2f} s"
+              + (f" -> {r['bag']}" if "bag" in r else ""))
+    if len(summary["runs"]) > 1:
+        print(f"fit: speed = {summary['fit']['slope_m']:.4f} m * f, eta = {summary['fit']['eta']:.3f}")
+    print(f"wrote {out / 'summary.json'}")
+    return 0
