@@ -102,3 +102,20 @@ def test_dem_physics_hook_reports_clearly_when_unavailable(tmp_path):
     # either the DEM package runs, or it says clearly why not
     if r.returncode != 0:
         assert r.returncode == 2 and "dem" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_demo_writes_report_plots_and_readable_bags(tmp_path):
+    out = tmp_path / "demo"
+    r = _sandswim("demo", "--frequency", "0.5,1", "--cycles", "1", "--quiet", "--out", str(out))
+    assert r.returncode == 0, r.stderr
+    page = (out / "report.html").read_text()
+    for png in ("trajectories.png", "speed_vs_frequency.png", "torque_amplitude.png",
+                "torque_and_angle.png"):
+        assert (out / png).stat().st_size > 10_000
+        assert png in page
+    assert "0.7 N m" in page and "eta" in page
+    assert "NO" not in page.split("<h2>Bags</h2>")[1]        # both readers agree on every bag
+    bags = sorted(out.glob("*.mcap"))
+    assert len(bags) == 2
+    info = _sandswim("bag", "info", str(bags[0]))
+    assert info.returncode == 0, info.stderr
