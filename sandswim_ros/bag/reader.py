@@ -53,8 +53,10 @@ def _read_errors():
     from mcap.exceptions import McapError
     from mcap.stream_reader import CRCValidationError
 
+    # OSError: a corrupt index can point a seek before the file start (EINVAL)
     errors: list[type] = [McapError, CRCValidationError, struct.error, EOFError, ValueError,
-                          KeyError, IndexError, MemoryError, UnicodeDecodeError]
+                          KeyError, IndexError, MemoryError, UnicodeDecodeError, OSError,
+                          OverflowError]
     try:
         import zstandard
 
@@ -136,7 +138,8 @@ class BagReader:
             self._summary = self._reader.get_summary()
         except self._errors as exc:
             self.close()
-            raise BagFormatError(f"{self.path}: damaged MCAP header or summary ({exc})") from None
+            raise BagFormatError(f"{self.path}: damaged MCAP header or summary ({exc}); try "
+                                 f"`sandswim bag repair {self.path}`") from None
         self._topics = self._load_topics()
 
     # -- metadata ------------------------------------------------------------------------------
