@@ -100,6 +100,12 @@ def test_node_commands_clamps_link_loss_and_recovery(ros_context, tmp_path):
         assert h.spin_until(lambda: abs(h.states[-1][2] - 900 / 572.96) < 1e-3, 2)
         h.angles = np.array([0.3, -0.3, 0.0, 0.5, -0.5, 0.1])
 
+        # A message for the wrong joints is ignored and counted, never sent.
+        from sandswim_ros.msgconv import joint_state
+        h.pub.publish(joint_state(["joint_1", "joint_2"], [1.0, 1.0], time.time_ns()))
+        assert h.spin_until(lambda: h.diags[-1][2].get("ignored_commands") == "1", 3)
+        assert all(f[0] != 2073 for f in h.frames[-20:])
+
         # Unplug: the MCU fail-safe (neutral) within watchdog_ms + one period, and ERROR.
         assert h.spin_until(lambda: outputs[-1].pulses_us == want, 3)
         t0 = time.monotonic_ns()
