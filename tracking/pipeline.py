@@ -122,10 +122,6 @@ def track_video(video_path: str | Path, calib: Calibration, cfg=None,
                 params: link.TrackerParams | None = None, progress: bool = False,
                 start_time: float | None = None) -> TrackResult:
     """Track the head and tail markers through a video file; see the module docstring."""
-    from sandswim_core.config import default_config
-
-    cfg = cfg or default_config()
-    params = params or link.TrackerParams()
     bar = None
     with VideoReader(video_path) as reader:
         calib.check_image_size(reader.width, reader.height, f"video {video_path}")
@@ -133,11 +129,28 @@ def track_video(video_path: str | Path, calib: Calibration, cfg=None,
             from tqdm import tqdm
             bar = tqdm(total=reader.frame_count or None, desc="track", unit="frame")
         try:
-            times, obs, tracker = track_frames(reader, calib, cfg, params, bar)
+            result = track_sequence(reader, calib, cfg, params, source=str(video_path),
+                                    progress=bar, start_time=start_time)
         finally:
             if bar is not None:
                 bar.close()
-        warnings = list(reader.warnings)
+        result.warnings[:0] = list(reader.warnings)
+    return result
+
+
+def track_sequence(frames, calib: Calibration, cfg=None, params: link.TrackerParams | None = None,
+                   source: str = "<frames>", progress=None, start_time: float | None = None
+                   ) -> TrackResult:
+    """Track an iterable of frames (:class:`~.video.Frame` or ``(t_s, bgr)`` pairs, in time
+    order) - a video file's, or camera images from a bag - into a :class:`TrackResult`."""
+    from sandswim_core.config import default_config
+
+    cfg = cfg or default_config()
+    params = params or link.TrackerParams()
+    times, obs, tracker = track_frames(frames, calib, cfg, params, progress)
+    if len(times) == 0:
+        from sandswim_core.errors import UserError
+        raise UserError(f"{source}: no frames to track")
     res = {}
     for n in link.NAMES:
         px = np.array([[o.x, o.y] for o in obs[n]], float).reshape(-1, 2)
@@ -169,8 +182,8 @@ def track_video(video_path: str | Path, calib: Calibration, cfg=None,
     for n, k in lost.items():
         if k:
             log.info("%s marker lost in %d of %d frames", n, k, len(times))
-    return TrackResult(str(video_path), times, head[0], tail[0], head[1], tail[1], head[2],
-                       tail[2], head[3], tail[3], swaps, warnings, frame_gaps(times), kin, calib,
+    return TrackResult(source, times, head[0], tail[0], head[1], tail[1], head[2],
+                       tail[2], head[3], tail[3], swaps, [], frame_gaps(times), kin, calib,
                        calib.marker_height)
 
 
@@ -213,8 +226,12 @@ STATUS_COLOURS = {link.DETECTED: (0, 200, 0), link.PREDICTED: (0, 200, 255),
 
 
 def write_overlay(result: TrackResult, path: str | Path, trail_s: float = 1.0,
-                  progress: bool = False) -> Path:
-    """Re-read the video and draw each marker (circle coloured by status), label and trail."""
+                  progress: bool = False, frames=None, fps: float | None = None) -> Path:
+    """Draw each marker (circle coloured by status), label and trail on the frames again.
+
+    ``frames`` is an iterable of ``(t_s, bgr)`` (e.g. bag images); default: re-read
+    ``result.video``. ``fps`` is the overlay's nominal rate (default: the video's).
+    """
     import cv2
 
     path = Path(path)
@@ -231,16 +248,26 @@ def write_overlay(result: TrackResult, path: str | Path, trail_s: float = 1.0,
     r = int(round(calib.marker_radius_px() * 1.6)) + 2
     writer = None
     bar = None
-    with VideoReader(result.video) as reader:
-        fps = reader.nominal_fps or 30.0
+    reader = None
+    if frames is None:
+        reader = VideoReader(result.video)
+        fps = fps or reader.nominal_fps
+        frames = ((f.t, f.image) for f in reader)
+    if not fps:
+        dt = np.median(np.diff(result.times)) if len(result.times) > 1 else 0.0
+        fps = 1.0 / dt if dt > 0 else 30.0
+    try:
         if progress:
             from tqdm import tqdm
             bar = tqdm(total=len(result.times), desc="overlay", unit="frame")
-        for fr in reader:
-            k = index.get(round(fr.t, 6))
+        for t_frame, img in frames:
+            k = index.get(round(float(t_frame), 6))
             if k is None:
                 continue
-            img = fr.image
+            if not (img.flags.writeable and img.flags.c_contiguous):
+                img = np.array(img)           # decoded message buffers are read-only
+            if img.ndim == 2:
+                img = cv2.cvtColor(img, cv2.COLOR_GRAY2BGR)
             if writer is None:
                 writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), fps,
                                          (img.shape[1], img.shape[0]))
@@ -259,7 +286,7 @@ def write_overlay(result: TrackResult, path: str | Path, trail_s: float = 1.0,
                     cv2.circle(img, c, r, colour, 2, cv2.LINE_AA)
                     cv2.putText(img, f"{name} {st}", (c[0] + r + 3, c[1] - r), cv2.FONT_HERSHEY_SIMPLEX,
                                 0.45, colour, 1, cv2.LINE_AA)
-            cv2.putText(img, f"t = {fr.t:.3f} s", (10, 22), cv2.FONT_HERSHEY_SIMPLEX, 0.6,
+            cv2.putText(img, f"t = {t_frame:.3f} s", (10, 22), cv2.FONT_HERSHEY_SIMPLEX, 0.6,
                         (255, 255, 255), 2, cv2.LINE_AA)
             y = 44
             for name in ("head", "tail"):
@@ -270,10 +297,13 @@ def write_overlay(result: TrackResult, path: str | Path, trail_s: float = 1.0,
             writer.write(img)
             if bar is not None:
                 bar.update(1)
-    if bar is not None:
-        bar.close()
-    if writer is not None:
-        writer.release()
+    finally:
+        if reader is not None:
+            reader.close()
+        if bar is not None:
+            bar.close()
+        if writer is not None:
+            writer.release()
     return path
 
 
@@ -320,13 +350,15 @@ def write_plot(result: TrackResult, path: str | Path) -> Path:
 
 
 def write_outputs(result: TrackResult, out_dir: str | Path, overlay: bool = True,
-                  progress: bool = False) -> dict[str, Path]:
-    """Write tracks.csv, summary.json, tracks.png and (unless ``overlay`` is False) overlay.mp4."""
+                  progress: bool = False, frames=None) -> dict[str, Path]:
+    """Write tracks.csv, summary.json, tracks.png and (unless ``overlay`` is False) overlay.mp4
+    (drawn on ``frames``, an iterable of ``(t_s, bgr)``, or the re-read video)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     paths = {"csv": write_csv(result, out / "tracks.csv"),
              "summary": write_summary(result, out / "summary.json"),
              "plot": write_plot(result, out / "tracks.png")}
     if overlay:
-        paths["overlay"] = write_overlay(result, out / "overlay.mp4", progress=progress)
+        paths["overlay"] = write_overlay(result, out / "overlay.mp4", progress=progress,
+                                         frames=frames)
     return paths

@@ -45,7 +45,10 @@ def register(sub) -> None:
     p = sub.add_parser("track", help="track the mast markers in an overhead video",
                        description=DESCRIPTION, epilog=EPILOG,
                        formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("video", metavar="VIDEO", help="video file (any FFmpeg-readable format)")
+    p.add_argument("video", metavar="VIDEO",
+                   help="video file (any FFmpeg-readable format), or an MCAP bag with "
+                        "/camera/image_raw or /camera/image_raw/compressed (frame times = "
+                        "image header stamps)")
     p.add_argument("--calibration", required=True, metavar="CALIB.yaml",
                    help="tracking calibration (CONTRACT §7)")
     p.add_argument("--out", required=True, metavar="DIR", help="output directory (created)")
@@ -117,10 +120,26 @@ def run(args) -> int:
             raise UserError(f"--max-gap = {args.max_gap:g}: must be in (0, 2] s")
         params.max_gap_s = args.max_gap
     progress = not args.no_progress
-    result = pipeline.track_video(args.video, calib, cfg, params, progress=progress,
-                                  start_time=args.start_time)
     out = Path(args.out)
-    paths = pipeline.write_outputs(result, out, overlay=not args.no_overlay, progress=progress)
+    if Path(args.video).suffix == ".mcap":
+        frames = lambda: bag_frames(args.video, calib)  # noqa: E731 - read twice (overlay)
+        bar = None
+        if progress:
+            from tqdm import tqdm
+            bar = tqdm(desc="track", unit="frame")
+        try:
+            result = pipeline.track_sequence(frames(), calib, cfg, params, source=str(args.video),
+                                             progress=bar, start_time=args.start_time)
+        finally:
+            if bar is not None:
+                bar.close()
+        paths = pipeline.write_outputs(result, out, overlay=not args.no_overlay,
+                                       progress=progress, frames=frames())
+    else:
+        result = pipeline.track_video(args.video, calib, cfg, params, progress=progress,
+                                      start_time=args.start_time)
+        paths = pipeline.write_outputs(result, out, overlay=not args.no_overlay,
+                                       progress=progress)
     if args.bag:
         paths["bag"] = write_bag(result, args.bag, cfg, args.stamp_offset)
     for w in result.warnings:
@@ -149,6 +168,41 @@ def run(args) -> int:
 
 def _fmt_counts(c: dict) -> str:
     return ", ".join(f"{v} {k}" for k, v in c.items() if v)
+
+
+def bag_frames(path, calib=None):
+    """``(t_s, bgr)`` of the camera images in an MCAP bag, in stamp order (raw images preferred
+    over compressed ones; a frame not newer than the previous one is skipped)."""
+    from sandswim_core.errors import UserError
+    from sandswim_ros.bag import BagReader
+    from sandswim_ros.msgconv import compressed_image_array, image_array, stamp_to_ns
+    from sandswim_ros.topics import CAMERA_COMPRESSED, CAMERA_IMAGE
+
+    log = logging.getLogger("sandswim.track")
+    with BagReader(path) as reader:
+        topics = reader.topics()
+        topic = next((t for t in (CAMERA_IMAGE, CAMERA_COMPRESSED) if topics.get(t, ("", 0))[1]),
+                     None)
+        if topic is None:
+            raise UserError(f"{path}: no camera images ({CAMERA_IMAGE} or {CAMERA_COMPRESSED}) "
+                            f"to track; topics: {', '.join(sorted(topics)) or 'none'}")
+        decode = image_array if topic == CAMERA_IMAGE else compressed_image_array
+        last = None
+        for _, msg, _ in reader.messages(topic):
+            ns = stamp_to_ns(msg.header.stamp)
+            if last is not None and ns <= last:
+                log.warning("%s: image stamped %d ns is not after the previous one; skipped",
+                            path, ns)
+                continue
+            try:
+                img = decode(msg)
+            except ValueError as exc:
+                log.warning("%s: undecodable image at %d ns (%s); skipped", path, ns, exc)
+                continue
+            if calib is not None:
+                calib.check_image_size(img.shape[1], img.shape[0], f"the images in {path}")
+            last = ns
+            yield ns * 1e-9, img
 
 
 def write_bag(result, path, cfg, stamp_offset: float = 0.0):

@@ -86,3 +86,45 @@ def test_corrupt_video_is_one_line_error(tmp_path, capsys):
     rc = main(["track", str(video), "--calibration", str(cal), "--out", str(tmp_path / "o")])
     err = capsys.readouterr().err
     assert rc == 2 and "sandswim: error: cannot read video" in err and "Traceback" not in err
+
+
+def test_track_reads_camera_images_from_a_bag(synthetic, tmp_path, capsys):
+    """A recording with camera images instead of tracks (CONTRACT §4): half raw, stamps from
+    the image headers, JPEG-compressed images on the compressed topic in a second bag."""
+    from sandswim_ros.bag import BagWriter
+    from sandswim_ros.msgconv import compressed_image_msg, image_msg
+    from sandswim_ros.topics import CAMERA_COMPRESSED, CAMERA_IMAGE
+
+    sv = synthetic("plain")
+    cap = cv2.VideoCapture(str(sv.video))
+    base = 1_700_000_000 * 10**9
+    raw_bag, jpg_bag = tmp_path / "raw.mcap", tmp_path / "jpg.mcap"
+    with BagWriter(raw_bag) as wr, BagWriter(jpg_bag) as wj:
+        for t in sv.times:
+            ok, img = cap.read()
+            assert ok
+            ns = base + int(round(t * 1e9))
+            wr.write(CAMERA_IMAGE, image_msg(img, ns), ns)
+            wj.write(CAMERA_COMPRESSED, compressed_image_msg(img, ns, quality=92), ns)
+    for bag in (raw_bag, jpg_bag):
+        out = tmp_path / bag.stem
+        rc = main(["track", str(bag), "--calibration", str(sv.calibration), "--out", str(out),
+                   "--config", str(_config_file(tmp_path)), "--no-progress"])
+        assert rc == 0
+        rows = list(csv.DictReader((out / "tracks.csv").open()))
+        assert len(rows) == len(sv.times)
+        t = np.array([float(r["t"]) for r in rows])
+        assert np.allclose(t - base * 1e-9, sv.times, atol=2e-6)
+        head = np.array([[float(r["head_x"]), float(r["head_y"])] for r in rows])
+        assert np.sqrt(np.mean(np.sum((head - sv.head) ** 2, axis=1))) < 1e-3
+        summary = json.loads((out / "summary.json").read_text())
+        assert abs(summary["kinematics"]["speed"] / SPEED - 1) < 0.02
+        assert (out / "overlay.mp4").stat().st_size > 0
+    capsys.readouterr()
+    empty = tmp_path / "empty.mcap"
+    with BagWriter(empty) as w:
+        from sandswim_ros.msgconv import string_msg
+        w.write("/sandswim/run_config", string_msg("{}"), 0)
+    rc = main(["track", str(empty), "--calibration", str(sv.calibration), "--out",
+               str(tmp_path / "e")])
+    assert rc == 2 and "no camera images" in capsys.readouterr().err
