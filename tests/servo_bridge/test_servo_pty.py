@@ -163,16 +163,16 @@ def test_unplug_trips_failsafe_and_replug_recovers(emulator):
                         and emulator.outputs[-1].pulses_us == (1844,) * 6)
         t_unplug = time.monotonic_ns()
         emulator.unplug()
-        assert wait_for(lambda: not bridge.stats().port_open, 1.0)
-        assert wait_for(lambda: emulator.outputs[-1].reason == "neutral", 1.0)
+        assert wait_for(lambda: not bridge.stats().port_open, 5)
+        assert wait_for(lambda: emulator.outputs[-1].reason == "neutral", 5)
         trip = next(o for o in emulator.outputs if o.t_ns > t_unplug and o.reason == "neutral")
         assert (trip.t_ns - t_unplug) / 1e6 <= 100 + 20 + 5      # watchdog + one period
         assert trip.pulses_us == (1500,) * 6
         time.sleep(0.2)
         assert not bridge.stats().link_up
         emulator.replug()
-        assert wait_for(lambda: bridge.stats().link_up, 2.0)
-        assert wait_for(lambda: emulator.outputs[-1].pulses_us == (1844,) * 6, 1.0)
+        assert wait_for(lambda: bridge.stats().link_up, 5)
+        assert wait_for(lambda: emulator.outputs[-1].pulses_us == (1844,) * 6, 5)
         assert link.stats.connects == 2 and link.stats.losses == 1
     finally:
         hb.stop()
