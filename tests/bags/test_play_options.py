@@ -107,15 +107,22 @@ def test_loop_and_topic_selection(ros_context, bag):
         player = Player(node, BagReader(bag), [T.JOINT_COMMANDS])
         assert player.wait_for_subscribers(20)
         time.sleep(0.3)
-        timer = threading.Timer(0.6, stop.set)  # 3 passes take 3 x 0.125 s at rate 4
-        timer.start()
+        def stop_after_two_passes():  # each pass takes 0.125 s at rate 4
+            deadline = time.monotonic() + 20
+            while len(listener.cmds) < 2 * FRAMES + 2 and time.monotonic() < deadline:
+                time.sleep(0.01)
+            stop.set()
+
+        watcher = threading.Thread(target=stop_after_two_passes, daemon=True)
+        watcher.start()
         stats = player.play(rate=4.0, loop=True, stop=stop)
+        watcher.join()
         time.sleep(0.2)
         player.close()
         node.destroy_node()
     finally:
         listener.close()
-    assert stats.loops >= 3
+    assert stats.loops >= 3  # the third pass had begun when the watcher stopped it
     assert listener.config == []  # not selected
     values = [v for _, v in listener.cmds]
     assert values[: 2 * FRAMES] == list(range(FRAMES)) * 2

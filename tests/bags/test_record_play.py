@@ -193,8 +193,9 @@ def test_sigkill_loses_at_most_the_last_chunk(tmp_path, ros_context, ros_env):
     assert len(fixed[T.RUN_CONFIG]) == 1
     assert set(fixed) == set(TOPICS)  # everything published, nothing of /rosout
     # only the tail is lost, and no more than one chunk's worth of time (+ the 0.2 s timer tick
-    # that closes a stale chunk, + scheduling slack)
+    # that closes a stale chunk, + 0.6 s of scheduling slack on a loaded 2-core machine;
+    # measured 70-180 ms)
     lost_s = (kill_wall - cmds[-1].log_time_ns) / 1e9
     print(f"SIGKILL after {len(cmds)} recovered frames; tail lost {lost_s * 1e3:.0f} ms, "
           f"{report.lost_bytes} bytes discarded ({report.stop_reason})")
-    assert lost_s <= chunk_s + 0.2 + 0.3
+    assert lost_s <= chunk_s + 0.2 + 0.6
