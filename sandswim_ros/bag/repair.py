@@ -136,7 +136,8 @@ def repair(src: str | os.PathLike, dst: str | os.PathLike | None = None, *,
     """Rewrite the recoverable part of ``src`` as a complete MCAP file.
 
     ``dst`` defaults to ``src`` itself: the original is then kept beside it as ``SRC.orig``
-    (nothing is ever deleted). Messages whose channel was lost are dropped and counted.
+    (or ``SRC.orig.N`` if that exists: nothing is ever deleted or overwritten). Messages whose
+    channel was lost are dropped.
     """
     from mcap.writer import CompressionType, Writer
 
@@ -174,6 +175,10 @@ def repair(src: str | os.PathLike, dst: str | os.PathLike | None = None, *,
     backup = None
     if in_place:
         backup = src_path.with_name(src_path.name + ".orig")
+        n = 1
+        while backup.exists():  # never overwrite an earlier original
+            backup = src_path.with_name(f"{src_path.name}.orig.{n}")
+            n += 1
         os.replace(src_path, backup)
         os.replace(out, src_path)
         out = src_path

@@ -31,6 +31,7 @@ def register(sub) -> None:
     rep.add_argument("src", metavar="IN", help="damaged bag file (.mcap)")
     rep.add_argument("dst", metavar="OUT", nargs="?", default=None,
                      help="repaired file (default: repair IN in place, original kept as IN.orig)")
+    rep.add_argument("--force", action="store_true", help="overwrite OUT if it exists")
     rep.set_defaults(func=run_repair)
     p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
 
@@ -97,6 +98,12 @@ def run_info(args) -> int:
 def run_repair(args) -> int:
     from sandswim_ros.bag.repair import repair
 
+    from pathlib import Path
+
+    from sandswim_core.errors import UserError
+
+    if args.dst is not None and Path(args.dst).exists() and not args.force:
+        raise UserError(f"{args.dst} exists: choose another name or pass --force to overwrite it")
     report = repair(args.src, args.dst)
     state = ("file was complete, nothing lost" if report.complete else
              f"discarded the last {report.lost_bytes} bytes ({report.stop_reason})")

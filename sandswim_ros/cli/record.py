@@ -21,11 +21,13 @@ cleanly; if the recorder is killed (SIGKILL, power loss) at most the last chunk
 def register(sub) -> None:
     p = sub.add_parser("record", help="record live topics into an MCAP bag",
                        description=DESCRIPTION, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("out", metavar="OUT.mcap", help="bag file to write (overwritten)")
+    p.add_argument("out", metavar="OUT.mcap", help="bag file to write (must not exist, see --force)")
     p.add_argument("topics", metavar="TOPICS", nargs="*",
                    help="topics to record (default: all)")
     p.add_argument("--duration", type=finite_float, default=None, metavar="S",
                    help="stop after S seconds (default: until Ctrl-C)")
+    p.add_argument("--force", action="store_true",
+                   help="overwrite OUT.mcap if it exists (default: refuse, nothing is lost)")
     p.add_argument("--chunk-seconds", type=finite_float, default=0.5, metavar="S",
                    help="close a chunk at least every S seconds, bounding the loss if the "
                         "recorder is killed (0.05-10 s, default 0.5)")
@@ -49,6 +51,10 @@ def run(args) -> int:
     from sandswim_core.errors import UserError
     from sandswim_ros.bag.record import record
 
+    from pathlib import Path
+
+    if Path(args.out).exists() and not args.force:
+        raise UserError(f"{args.out} exists: choose another name or pass --force to overwrite it")
     if not 0.05 <= args.chunk_seconds <= 10:
         raise UserError(f"--chunk-seconds {args.chunk_seconds}: must be in [0.05, 10] s")
     if args.duration is not None and args.duration <= 0:

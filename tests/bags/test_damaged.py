@@ -188,3 +188,24 @@ def test_info_reports_topics_types_counts_duration(good_bag):
     assert topic["qos"][0]["reliability"] == "reliable"
     table = _info(good_bag).stdout
     assert "Duration:    3.980 s" in table and "sensor_msgs/msg/JointState      200" in table
+
+
+def test_nothing_is_overwritten(tmp_path, good_bag):
+    """record and repair refuse to overwrite a file; in-place repairs keep every original."""
+    existing = tmp_path / "existing.mcap"
+    existing.write_bytes(b"precious")
+    res = subprocess.run([SANDSWIM, "record", "--duration", "1", str(existing)],
+                         capture_output=True, text=True)
+    assert res.returncode == 2 and "exists" in res.stderr and existing.read_bytes() == b"precious"
+    res = subprocess.run([SANDSWIM, "bag", "repair", str(good_bag), str(existing)],
+                         capture_output=True, text=True)
+    assert res.returncode == 2 and "--force" in res.stderr
+    assert existing.read_bytes() == b"precious"
+
+    data = good_bag.read_bytes()
+    path = tmp_path / "run.mcap"
+    path.write_bytes(data[: len(data) // 2])
+    first = repair(path)
+    second = repair(path)  # again: the first backup must survive
+    assert first.backup.name == "run.mcap.orig" and second.backup.name == "run.mcap.orig.1"
+    assert first.backup.read_bytes() == data[: len(data) // 2]
