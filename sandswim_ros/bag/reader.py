@@ -231,6 +231,8 @@ class BagReader:
                      ) -> Iterator[RawMessage]:
         """Messages as :class:`RawMessage` in log-time order (optionally topics / [start, end))."""
         topics = self._check_topics(topics)
+        if topics == []:
+            return  # none of the requested topics is in the bag
         for schema, channel, message in self._iter(topics, start_ns, end_ns):
             if channel.message_encoding != "cdr":
                 continue
@@ -260,7 +262,7 @@ class BagReader:
         if topics is None:
             return None
         topics = [topics] if isinstance(topics, str) else list(topics)
-        return [t for t in topics if t in self._topics] or ["\0none"]
+        return [t for t in topics if t in self._topics]
 
     # -- lifecycle -----------------------------------------------------------------------------
     def close(self) -> None:

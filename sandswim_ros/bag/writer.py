@@ -121,6 +121,7 @@ class BagWriter:
         self._chunk_wall = time.monotonic()
         self._chunk_wall_s = chunk_seconds
         self._sequence: dict[str, int] = {}
+        self._class_types: dict[type, str] = {}
         self.message_count = 0
         self.bytes_written = 0
         self._closed = False
@@ -171,9 +172,14 @@ class BagWriter:
 
         from sandswim_ros.topics import TOPICS
 
+        actual = self._class_types.get(type(msg))
+        if actual is None:
+            actual = self._class_types[type(msg)] = _type_of(msg)
         if type_name is None and topic not in TOPICS and topic not in self._channels:
-            type_name = _type_of(msg)
+            type_name = actual
         channel = self._channel(topic, type_name, qos)
+        if channel.type_name != actual:
+            raise BagError(f"topic {topic} is {channel.type_name} in this bag; got a {actual}")
         data = exact_cdr(serialize_message(msg), channel.type_name)
         if publish_time_ns is None:
             publish_time_ns = _header_stamp_ns(msg)

@@ -198,3 +198,16 @@ def test_write_raw_and_types(tmp_path):
     raw, = BagReader(path).raw_messages()
     assert len(raw.data) == len(too_long) - 8  # the padding rclpy adds is gone
     assert raw.publish_time_ns == 10
+
+
+def test_wrong_message_type_on_a_topic_is_refused(tmp_path):
+    from sandswim_ros.bag import BagError
+
+    with BagWriter(tmp_path / "x.mcap") as w:
+        with pytest.raises(BagError, match="is sensor_msgs/msg/JointState in this bag; got a "
+                                           "std_msgs/msg/String"):
+            w.write(T.JOINT_COMMANDS, mc.string_msg("not a joint state"), 1)
+        w.write(T.JOINT_COMMANDS, mc.joint_state(["joint_1"], [0.5], 1), 1)
+    reader = BagReader(tmp_path / "x.mcap")
+    assert list(reader.raw_messages(["/not/there"])) == []
+    assert len(list(reader.raw_messages([T.JOINT_COMMANDS, "/not/there"]))) == 1
