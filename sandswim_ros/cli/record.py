@@ -86,5 +86,9 @@ def run(args) -> int:
     print(f"wrote {args.out}: {stats.messages} messages, {stats.bytes / 1e6:.1f} MB")
     for topic, t in sorted(stats.topics.items()):
         print(f"  {topic} [{t.type_name}]: {t.count}")
+    for topic in args.topics:
+        name = topic if topic.startswith("/") else "/" + topic
+        if name not in stats.topics:
+            print(f"  {name}: no publisher seen, not recorded")
     log.info("largest writer backlog: %d messages", stats.queued_max)
     return 0
