@@ -162,7 +162,8 @@ class Player:
                 if stop.is_set():
                     break
                 due = wall_base + (raw.log_time_ns - start) / 1e9 / rate
-                while clock_step_ns is not None and next_clock <= raw.log_time_ns:
+                while (clock_step_ns is not None and next_clock <= raw.log_time_ns
+                       and not stop.is_set()):
                     _sleep_until(wall_base + (next_clock - start) / 1e9 / rate, stop)
                     self._publish_clock(next_clock + loop_offset_ns)
                     next_clock += clock_step_ns
@@ -176,7 +177,7 @@ class Player:
             stats.loops += 1
             if not loop or stop.is_set():
                 break
-            # the next pass starts one message interval after the end (no burst at the seam)
+            # the next pass starts 1 ms after the end of this one, bag time running on
             wall_base += span_ns / 1e9 / rate + 0.001
             loop_offset_ns += span_ns + 1_000_000
         stats.wall_s = time.perf_counter() - t_wall0
