@@ -190,7 +190,8 @@ class RenderOptions:
     the previous frame's poses unless :meth:`Renderer.render` gets sub-exposure samples);
     ``jpeg_quality`` (1..100) compresses every frame; ``tether`` draws the wire bundle from the
     tail marker to an anchor above the container; ``hands`` are :class:`HandPass` occlusions;
-    ``same_color`` paints the markers in the particles' colour.
+    ``same_color`` paints the markers in the particles' colour; ``drop_probability`` makes
+    :meth:`Renderer.dropped` say which frames a real camera would have lost.
     """
 
     seed: int = 0
@@ -212,11 +213,17 @@ class RenderOptions:
     hands: tuple[HandPass, ...] = field(default_factory=tuple)
     #: Direction towards the lamp in camera coordinates (x right, y down, z towards the camera).
     light_direction: tuple[float, float, float] = (-0.03, -0.04, 1.0)
+    #: Probability that the camera drops a frame (seeded; see :meth:`Renderer.dropped`). The
+    #: caller skips dropped frames, so the stream's timestamps show gaps.
+    drop_probability: float = 0.0
 
 
 # --------------------------------------------------------------------------------------------
 # Renderer
 # --------------------------------------------------------------------------------------------
+#: Beds already drawn in this process (key: camera, seed, colour, light), at most 8.
+_BED_CACHE: dict[tuple, np.ndarray] = {}
+
 class Renderer:
     """Draws camera frames of the robot's masts; the bed is rendered once in ``__init__``."""
 
@@ -229,14 +236,14 @@ class Renderer:
         self.marker_diameter = float(o.marker_diameter or cfg.robot.extra.get("marker_diameter",
                                                                              MARKER_DIAMETER))
         self.mast_diameter = float(cfg.robot.extra.get("mast_diameter", MAST_DIAMETER))
-        self._rng = np.random.default_rng(o.seed)
+        self._rng = np.random.default_rng([o.seed, 2])  # sensor noise (the bed has its own)
         base = o.particle_color if o.same_color else o.marker_color
         self.head_color = np.array(o.head_color or base, dtype=np.float32)
         self.tail_color = np.array(o.tail_color or base, dtype=np.float32)
         if o.same_color:
             self.head_color = self.tail_color = np.array(o.particle_color, dtype=np.float32)
         self._gain = self._light_field()
-        self.background = self._bed()
+        self.background = self._cached_bed()
         # Sensor noise: a few precomputed fields, split into positive and negative uint8 parts
         # so each frame needs only two saturating OpenCV adds (no int16 round trip).
         self._noise = []
@@ -259,9 +266,22 @@ class Renderer:
         g = 1.0 + 0.5 * a * (0.8 * u - 0.4 * v) - 0.3 * a * (u * u + v * v)
         return g.astype(np.float32)
 
+    def _cached_bed(self) -> np.ndarray:
+        """The bed for this camera, seed, colour and light, drawn once per process."""
+        o, c = self.options, self.camera
+        key = (c.width, c.height, c.fx, c.fy, c.position, o.seed, o.particle_color,
+               o.light_gradient)
+        bed = _BED_CACHE.get(key)
+        if bed is None:
+            bed = self._bed()
+            if len(_BED_CACHE) >= 8:
+                _BED_CACHE.pop(next(iter(_BED_CACHE)))
+            _BED_CACHE[key] = bed
+        return bed.copy()
+
     def _bed(self) -> np.ndarray:
         """The textured granular surface: many shaded look-alike spheres, seeded (BGR uint8)."""
-        cam, rng = self.camera, self._rng
+        cam, rng = self.camera, np.random.default_rng([self.options.seed, 1])
         h, w = cam.height, cam.width
         r_px = 0.5 * PARTICLE_DIAMETER * cam.pixels_per_metre(0.0)
         # Dark interstices between the spheres.
@@ -283,6 +303,15 @@ class Renderer:
         img = cv2.GaussianBlur(img, (0, 0), max(0.35, 0.12 * r_px))
         img *= self._gain[:, :, None]
         return np.clip(img, 0, 255).astype(np.uint8)
+
+    def dropped(self, frame_index: int) -> bool:
+        """Whether the camera drops frame ``frame_index`` (deterministic for a seed): the
+        caller then publishes/writes nothing for it, leaving a gap in the timestamps."""
+        p = self.options.drop_probability
+        if p <= 0:
+            return False
+        rng = np.random.default_rng([self.options.seed, int(frame_index), 7])
+        return bool(rng.random() < p)
 
     # ---- geometry ------------------------------------------------------------------------------
     def marker_world(self, poses: np.ndarray) -> np.ndarray:

@@ -76,8 +76,9 @@ def make_video(path: str | Path, cfg, camera: Camera | None = None,
                progress: bool = False) -> SyntheticVideo:
     """Render, encode (mp4v) and write ``path`` plus ``<path>.calib.yaml``; return the truth.
 
-    ``drop`` lists nominal frame indices the "camera" drops: they are not written and the
-    file's timestamps jump over them, as a real camera's do.
+    ``drop`` lists nominal frame indices the "camera" drops (besides those the renderer's
+    ``drop_probability`` drops): they are not written and the file's timestamps jump over
+    them, as a real camera's do.
     """
     path = Path(path)
     fps = float(fps or cfg.camera.fps)
@@ -86,7 +87,8 @@ def make_video(path: str | Path, cfg, camera: Camera | None = None,
     ren = Renderer(cfg, camera, options)
     n = int(round(duration * fps))
     t_all = np.arange(n) / fps
-    dropped = np.array(sorted(set(int(i) for i in drop if 0 <= i < n)), dtype=int)
+    drop = set(int(i) for i in drop) | {k for k in range(n) if ren.dropped(k)}
+    dropped = np.array(sorted(i for i in drop if 0 <= i < n), dtype=int)
     keep = np.setdiff1d(np.arange(n), dropped)
     poses = wave_poses(cfg, t_all, speed)
     writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), fps,

@@ -63,15 +63,129 @@ def register(sub) -> None:
 # --------------------------------------------------------------------------------------------
 # Bag writing
 # --------------------------------------------------------------------------------------------
-def _pose_msg(x: float, y: float, heading: float):
-    from geometry_msgs.msg import Pose
+class _CdrLayout:
+    """CDR (XCDR1, little endian) layout of one message whose size never changes (fixed
+    strings and array lengths), built once with placeholder values; :meth:`fill` then writes
+    every message of a run in bulk with numpy (a run has thousands, building rclpy messages
+    one by one would cost more than the simulation itself). ``tests/sim_node`` checks the bytes
+    against ``rclpy.serialization`` for every type used here."""
 
-    p = Pose()
-    p.position.x, p.position.y = float(x), float(y)
-    p.position.z = 0.0
-    p.orientation.z = math.sin(0.5 * heading)
-    p.orientation.w = math.cos(0.5 * heading)
-    return p
+    def __init__(self):
+        self.buf = bytearray(b"\x00\x01\x00\x00")
+        self.f64: dict[str, int] = {}
+        self.i32: dict[str, int] = {}
+        self.u32: dict[str, int] = {}
+
+    def _align(self, n: int) -> None:
+        self.buf += b"\x00" * ((-(len(self.buf) - 4)) % n)
+
+    def add_i32(self, name: str) -> None:
+        self._align(4)
+        self.i32[name] = len(self.buf)
+        self.buf += b"\x00" * 4
+
+    def add_u32(self, name: str | None = None, value: int = 0) -> None:
+        self._align(4)
+        if name:
+            self.u32[name] = len(self.buf)
+        self.buf += int(value).to_bytes(4, "little")
+
+    def add_f64(self, name: str) -> None:
+        self._align(8)
+        self.f64[name] = len(self.buf)
+        self.buf += b"\x00" * 8
+
+    def add_string(self, text: str) -> None:
+        data = text.encode("utf-8") + b"\x00"
+        self.add_u32(value=len(data))
+        self.buf += data
+
+    def add_header(self, frame_id: str) -> None:
+        self.add_i32("sec")
+        self.add_u32("nanosec")
+        self.add_string(frame_id)
+
+    def add_f64_array(self, prefix: str, n: int) -> None:
+        self.add_u32(value=n)
+        for i in range(n):
+            self.add_f64(f"{prefix}{i}")
+
+    def fill(self, stamps_ns, **values) -> list[bytes]:
+        """One payload per stamp; ``values`` maps f64 field names to arrays (T,)."""
+        import numpy as np
+
+        ns = np.asarray(stamps_ns, dtype=np.int64)
+        out = np.tile(np.frombuffer(bytes(self.buf), dtype=np.uint8), (ns.size, 1))
+        if "sec" in self.i32:
+            out[:, self.i32["sec"]:self.i32["sec"] + 4] = (
+                (ns // 1_000_000_000).astype("<i4").view(np.uint8).reshape(-1, 4))
+            out[:, self.u32["nanosec"]:self.u32["nanosec"] + 4] = (
+                (ns % 1_000_000_000).astype("<u4").view(np.uint8).reshape(-1, 4))
+        for name, off in self.f64.items():
+            if name in values:
+                col = np.ascontiguousarray(values[name], dtype="<f8").reshape(-1)
+                out[:, off:off + 8] = col.view(np.uint8).reshape(-1, 8)
+        return [row.tobytes() for row in out]
+
+
+def _pose_fields(layout: _CdrLayout, prefix: str) -> None:
+    for k in ("px", "py", "pz", "qx", "qy", "qz", "qw"):
+        layout.add_f64(prefix + k)
+
+
+def joint_state_layout(names: list[str], velocity: bool, effort: bool) -> _CdrLayout:
+    """sensor_msgs/JointState: header (no frame), names, positions [, velocities][, efforts]."""
+    lay = _CdrLayout()
+    lay.add_header("")
+    lay.add_u32(value=len(names))
+    for n in names:
+        lay.add_string(n)
+    lay.add_f64_array("position", len(names))
+    lay.add_f64_array("velocity", len(names) if velocity else 0)
+    lay.add_f64_array("effort", len(names) if effort else 0)
+    return lay
+
+
+def point_stamped_layout(frame_id: str = "container") -> _CdrLayout:
+    lay = _CdrLayout()
+    lay.add_header(frame_id)
+    for k in ("x", "y", "z"):
+        lay.add_f64(k)
+    return lay
+
+
+def clock_layout() -> _CdrLayout:
+    lay = _CdrLayout()
+    lay.add_i32("sec")
+    lay.add_u32("nanosec")
+    return lay
+
+
+def pose_array_layout(n: int, frame_id: str = "container") -> _CdrLayout:
+    lay = _CdrLayout()
+    lay.add_header(frame_id)
+    lay.add_u32(value=n)
+    for i in range(n):
+        _pose_fields(lay, f"{i}.")
+    return lay
+
+
+def pose_stamped_layout(frame_id: str = "container") -> _CdrLayout:
+    lay = _CdrLayout()
+    lay.add_header(frame_id)
+    _pose_fields(lay, "")
+    return lay
+
+
+def _cols(prefix: str, arr) -> dict:
+    return {f"{prefix}{i}": arr[:, i] for i in range(arr.shape[1])}
+
+
+def _pose_cols(prefix: str, x, y, heading) -> dict:
+    import numpy as np
+
+    return {prefix + "px": x, prefix + "py": y, prefix + "qz": np.sin(0.5 * heading),
+            prefix + "qw": np.cos(0.5 * heading)}
 
 
 def run_config_yaml(cfg, physics: str, effects, frequency: float) -> str:
@@ -86,55 +200,53 @@ def run_config_yaml(cfg, physics: str, effects, frequency: float) -> str:
 
 
 def write_sim_bag(path: Path, res, commands_t, commands, config_yaml: str) -> dict:
-    """Write one simulated run as a rosbag2 MCAP on sim time (t = 0 at the run start).
-
-    Returns ``{topic: message count}``.
-    """
-    from geometry_msgs.msg import PoseArray, PoseStamped
+    """Write one simulated run as a rosbag2 MCAP on sim time (t = 0 at the run start):
+    the commands per 20 ms frame, and at every sample (camera rate) /clock, /joint_states
+    (angle, rate, torque), /tracking/head and /tracking/tail (mast markers at marker height),
+    /sim/segment_poses, /sim/joint_torques and /sim/body_pose. Returns ``{topic: count}``."""
+    import numpy as np
 
     from sandswim_ros import msgconv
     from sandswim_ros import topics as T
     from sandswim_ros.bag import BagWriter
 
     names = T.joint_names(res.n_joints)
-    z = float(res.cfg.robot.mast_height)
-    counts: dict[str, int] = {}
-
-    def put(w, topic, msg, ns):
-        w.write(topic, msg, ns)
-        counts[topic] = counts.get(topic, 0) + 1
-
+    z = np.full(res.t.size, float(res.cfg.robot.mast_height))
+    out_ns = np.round(res.t * 1e9).astype(np.int64)
+    cmd_ns = np.round(np.asarray(commands_t) * 1e9).astype(np.int64)
+    pose = res.segment_pose
+    seg_cols = {}
+    for i in range(pose.shape[1]):
+        seg_cols.update(_pose_cols(f"{i}.", pose[:, i, 0], pose[:, i, 1], pose[:, i, 2]))
+    streams = [  # (topic, type, stamps, payloads)
+        (T.JOINT_COMMANDS, cmd_ns, joint_state_layout(names, False, False).fill(
+            cmd_ns, **_cols("position", np.asarray(commands)))),
+        (T.CLOCK, out_ns, clock_layout().fill(out_ns)),
+        (T.JOINT_STATES, out_ns, joint_state_layout(names, True, True).fill(
+            out_ns, **_cols("position", res.joint_angle), **_cols("velocity", res.joint_rate),
+            **_cols("effort", res.torque))),
+        (T.TRACKING_HEAD, out_ns, point_stamped_layout().fill(
+            out_ns, x=res.head_xy[:, 0], y=res.head_xy[:, 1], z=z)),
+        (T.TRACKING_TAIL, out_ns, point_stamped_layout().fill(
+            out_ns, x=res.tail_xy[:, 0], y=res.tail_xy[:, 1], z=z)),
+        (T.SIM_SEGMENT_POSES, out_ns, pose_array_layout(pose.shape[1]).fill(out_ns, **seg_cols)),
+        (T.SIM_JOINT_TORQUES, out_ns, joint_state_layout(names, False, True).fill(
+            out_ns, **_cols("position", res.joint_angle), **_cols("effort", res.torque))),
+        (T.SIM_BODY_POSE, out_ns, pose_stamped_layout().fill(
+            out_ns, **_pose_cols("", res.body_xy[:, 0], res.body_xy[:, 1], res.heading))),
+    ]
+    # one time-ordered stream (stable: a command frame goes before a sample at the same time)
+    stamps = np.concatenate([s[1] for s in streams])
+    which = np.concatenate([np.full(s[1].size, k) for k, s in enumerate(streams)])
+    index = np.concatenate([np.arange(s[1].size) for s in streams])
+    order = np.lexsort((which, stamps))
+    counts = {s[0]: int(s[1].size) for s in streams}
     with BagWriter(path) as w:
-        put(w, T.RUN_CONFIG, msgconv.string_msg(config_yaml), 0)
-        # merge the 20 ms command frames and the camera-rate samples in time order
-        cmd_ns = [msgconv.seconds_to_ns(t) for t in commands_t]
-        out_ns = [msgconv.seconds_to_ns(t) for t in res.t]
-        i = 0
-        for k, ns in enumerate(out_ns):
-            while i < len(cmd_ns) and cmd_ns[i] <= ns:
-                put(w, T.JOINT_COMMANDS, msgconv.joint_state(names, commands[i], cmd_ns[i]), cmd_ns[i])
-                i += 1
-            put(w, T.CLOCK, msgconv.clock_msg(ns), ns)
-            put(w, T.JOINT_STATES, msgconv.joint_state(
-                names, res.joint_angle[k], ns, velocities=res.joint_rate[k],
-                efforts=res.torque[k]), ns)
-            put(w, T.TRACKING_HEAD, msgconv.point_stamped(*res.head_xy[k], z, ns), ns)
-            put(w, T.TRACKING_TAIL, msgconv.point_stamped(*res.tail_xy[k], z, ns), ns)
-            poses = PoseArray()
-            poses.header.stamp = msgconv.ns_to_stamp(ns)
-            poses.header.frame_id = "container"
-            poses.poses = [_pose_msg(*p) for p in res.segment_pose[k]]
-            put(w, T.SIM_SEGMENT_POSES, poses, ns)
-            put(w, T.SIM_JOINT_TORQUES, msgconv.joint_state(
-                names, res.joint_angle[k], ns, efforts=res.torque[k]), ns)
-            body = PoseStamped()
-            body.header.stamp = msgconv.ns_to_stamp(ns)
-            body.header.frame_id = "container"
-            body.pose = _pose_msg(res.body_xy[k, 0], res.body_xy[k, 1], res.heading[k])
-            put(w, T.SIM_BODY_POSE, body, ns)
-        while i < len(cmd_ns):
-            put(w, T.JOINT_COMMANDS, msgconv.joint_state(names, commands[i], cmd_ns[i]), cmd_ns[i])
-            i += 1
+        w.write(T.RUN_CONFIG, msgconv.string_msg(config_yaml), 0)
+        counts[T.RUN_CONFIG] = 1
+        for k in order:
+            topic, _, payloads = streams[which[k]]
+            w.write_raw(topic, T.TOPICS[topic].type, payloads[index[k]], int(stamps[k]))
     return counts
 
 

@@ -45,7 +45,10 @@ def test_markers_are_drawn_where_the_camera_projects_them():
 def test_seeded_and_deterministic():
     cfg = small_config()
     cam = small_camera(cfg)
+    from sim_node import render
+
     a = Renderer(cfg, cam, RenderOptions(seed=3)).render(_poses(cfg), 0.0)
+    render._BED_CACHE.clear()                    # draw the bed again, not from the cache
     b = Renderer(cfg, cam, RenderOptions(seed=3)).render(_poses(cfg), 0.0)
     c = Renderer(cfg, cam, RenderOptions(seed=4)).render(_poses(cfg), 0.0)
     assert np.array_equal(a, b)
@@ -82,3 +85,21 @@ def test_calibration_dict_is_a_valid_contract_file(tmp_path):
     assert raw["marker_height"] == cfg.robot.mast_height
     assert np.allclose(raw["camera_position"][2], 1.5)
     assert from_mapping(raw).residual_rms < 1e-5
+
+
+def test_dropped_frames_option_is_seeded_and_leaves_gaps(tmp_path):
+    from tracking.artificial import make_video
+    from tracking.video import VideoReader
+
+    cfg = small_config()
+    cam = small_camera(cfg).with_resolution(320, 180)
+    ren = Renderer(cfg, cam, RenderOptions(seed=5, drop_probability=0.1))
+    drops = [k for k in range(200) if ren.dropped(k)]
+    assert drops == [k for k in range(200) if Renderer(cfg, cam, RenderOptions(
+        seed=5, drop_probability=0.1)).dropped(k)]
+    assert 5 < len(drops) < 40
+    sv = make_video(tmp_path / "d.mp4", cfg, cam, RenderOptions(seed=5, drop_probability=0.1),
+                    duration=0.5)
+    assert list(sv.dropped) == [k for k in drops if k < 50]
+    times = [f.t for f in VideoReader(sv.video)]
+    assert np.allclose(times, sv.times) and len(times) == 50 - len(sv.dropped)
