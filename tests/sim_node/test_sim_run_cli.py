@@ -96,12 +96,13 @@ def test_bad_arguments_are_refused(tmp_path, args, words):
     assert "Traceback" not in r.stderr
 
 
-def test_dem_physics_hook_reports_clearly_when_unavailable(tmp_path):
-    r = _sandswim("sim-run", "--physics", "dem", "--cycles", "1", "--out", str(tmp_path / "o"),
-                  "--quiet")
-    # either the DEM package runs, or it says clearly why not
-    if r.returncode != 0:
-        assert r.returncode == 2 and "dem" in r.stderr and "Traceback" not in r.stderr
+def test_unknown_physics_is_refused():
+    from sandswim_core.config import default_config
+    from sandswim_core.errors import UserError
+    from sim_node.simulate import simulate
+
+    with pytest.raises(UserError, match="physics = 'fem': must be one of rft, dem"):
+        simulate(default_config(), [0.0], np.zeros((1, 6)), physics="fem")
 
 
 def test_demo_writes_report_plots_and_readable_bags(tmp_path):
