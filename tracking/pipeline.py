@@ -326,7 +326,7 @@ def write_plot(result: TrackResult, path: str | Path) -> Path:
     kin = result.kinematics
     if kin.get("eta") is not None:
         ax.set_title(f"speed {kin['speed'] * 1000:.1f} ± {kin['speed_err'] * 1000:.1f} mm/s, "
-                     f"eta {kin['eta']:.3f} ± {kin['eta_err']:.3f} "
+                     f"eta {kin['eta']:.3f} ± {kin['eta_err']:.2g} "
                      f"(lambda {kin['wavelength']:.3f} m from the configuration)")
     for ax, d, lab in ((axes[1], 0, "x (m)"), (axes[2], 1, "y (m)")):
         for name, xy, st, c in (("head", result.head, result.head_status, "tab:red"),
