@@ -37,6 +37,15 @@ wavelength m, torque_amplitude per joint N m, wall_time_s, sim_time_s).
 """
 
 
+NODE_DESCRIPTION = """\
+Run the simulated robot as a ROS 2 node with the physical robot's topics (CONTRACT §3): it takes
+/joint_commands (or the serial stream through the emulated microcontroller) and publishes
+/joint_states, /clock (sim time), /sim/segment_poses, /sim/joint_torques, /sim/body_pose,
+/diagnostics and, with --render, /camera/image_raw. Effects as for sim-run:
+{effects}
+"""
+
+
 def register(sub) -> None:
     from sim_node.effects import describe_effects
 
@@ -58,6 +67,28 @@ def register(sub) -> None:
                    help="integration step in s, [1e-5, 0.02] (default 0.002)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
+
+    n = sub.add_parser("sim-robot", help="the simulated robot as a ROS 2 node (same topics)",
+                       description=NODE_DESCRIPTION.format(effects=describe_effects()),
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_config_arg(n)
+    n.add_argument("--mode", choices=("realtime", "fast"), default="realtime",
+                   help="realtime: follow the wall clock; fast: as fast as possible on sim "
+                        "time (/clock), in lock step with the commands")
+    n.add_argument("--input", choices=("topic", "serial"), default="topic",
+                   help="topic: /joint_commands; serial: the bridge's byte stream through the "
+                        "microcontroller emulator on a pty (hardware in the loop)")
+    n.add_argument("--serial-link", metavar="PATH", default=None,
+                   help="with --input serial: symlink to the emulator's pty for the bridge")
+    n.add_argument("--render", action="store_true",
+                   help="publish /camera/image_raw (rendered overhead camera, bgr8)")
+    n.add_argument("--image-size", default="640x360", metavar="WxH",
+                   help="rendered image size in pixels (default 640x360)")
+    n.add_argument("--effect", action="append", default=[], metavar="NAME=VALUE,...",
+                   help="physics effect(s) to switch on; repeatable")
+    n.add_argument("--duration", type=float, default=None, metavar="S",
+                   help="stop simulating after S s of sim time (default: run until Ctrl-C)")
+    n.set_defaults(func=run_node)
 
 
 # --------------------------------------------------------------------------------------------
@@ -331,6 +362,31 @@ def simulate_sweep(cfg, frequencies, cycles: int = 3, physics: str | None = None
                                     for r in runs])
         (out / "summary.json").write_text(json.dumps(clean, indent=2) + "\n")
     return summary
+
+
+def run_node(args) -> int:
+    from sandswim_core.errors import UserError
+    from sim_node.effects import parse_effects
+
+    from ._common import config_from_args
+
+    cfg = config_from_args(args)
+    effects = parse_effects(args.effect)
+    try:
+        w, h = (int(v) for v in args.image_size.lower().split("x"))
+    except ValueError:
+        raise UserError(f"--image-size {args.image_size!r}: expected WxH, e.g. 640x360") from None
+    if not (16 <= w <= 4096 and 16 <= h <= 4096):
+        raise UserError(f"--image-size {args.image_size}: each side must be in [16, 4096] px")
+    if args.input == "serial" and not args.serial_link:
+        raise UserError("--input serial needs --serial-link PATH (where the bridge connects)")
+    if args.duration is not None and not args.duration > 0:
+        raise UserError(f"--duration {args.duration:g}: must be > 0 s")
+    from sim_node.node import main
+
+    main(cfg, effects, mode=args.mode, input_=args.input, serial_link=args.serial_link,
+         render=args.render, image_size=(w, h), duration=args.duration)
+    return 0
 
 
 def run(args) -> int:

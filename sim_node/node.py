@@ -1,0 +1,239 @@
+"""ROS 2 adapter of the simulated robot: the same topics as the physical one (CONTRACT §3).
+
+Input, one of:
+  * ``/joint_commands`` (``input:=topic``): the controller's frames act when they arrive;
+  * the serial byte stream through the microcontroller emulator (``input:=serial``, hardware in
+    the loop): the servo bridge writes to the emulator's pty (``serial_link`` path); the joint
+    targets the emulated counters actually produce (inverse calibration of the pulses) drive the
+    simulated servos.
+
+Output: ``/joint_states`` (simulated angles, rates, torques as effort), ``/clock`` (sim time),
+``/sim/segment_poses``, ``/sim/joint_torques``, ``/sim/body_pose`` (ground truth), optionally
+``/camera/image_raw`` rendered by :mod:`sim_node.render` (overhead pinhole camera) so the
+tracker runs on simulated video, and ``/diagnostics``; all at the camera rate.
+
+Time: ``mode:=realtime`` follows the wall clock; ``mode:=fast`` runs as fast as possible under
+sim time (``/clock``): after each 20 ms frame it waits (up to ``lockstep_timeout`` s of wall
+time) for the next command, so a controller on ``use_sim_time`` stays in lock step.
+Stamps are sim time from 0 at start (``realtime``: sim time = wall time since start, offset to
+the wall epoch so other nodes on the wall clock agree).
+"""
+from __future__ import annotations
+
+import math
+import threading
+import time
+from collections import deque
+
+import numpy as np
+from geometry_msgs.msg import Pose, PoseArray, PoseStamped
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import Image, JointState
+
+from sandswim_core.config import RunConfig
+from sandswim_core.constants import FRAME_PERIOD_S
+from sandswim_ros import msgconv
+from sandswim_ros import topics as T
+from sandswim_ros.node_util import OK, WARN, Diagnostics, declare_ranged
+
+from .effects import Effect
+from .simulate import Simulator, segment_poses
+
+#: Commands kept for the latency effect (s of history).
+HISTORY_S = 2.0
+
+
+def _pose(x: float, y: float, heading: float) -> Pose:
+    p = Pose()
+    p.position.x, p.position.y = float(x), float(y)
+    p.orientation.z, p.orientation.w = math.sin(0.5 * heading), math.cos(0.5 * heading)
+    return p
+
+
+class SimNode(Node):
+    """The simulated robot. ``effects``: list of :class:`sim_node.effects.Effect`."""
+
+    def __init__(self, cfg: RunConfig, effects: list[Effect] | None = None, mode: str = "realtime",
+                 input_: str = "topic", serial_link: str | None = None, render: bool = False,
+                 image_size: tuple[int, int] = (640, 360), duration: float | None = None,
+                 lockstep_timeout: float = 0.5, **kwargs):
+        super().__init__("sim_robot", **kwargs)
+        if mode not in ("realtime", "fast"):
+            raise ValueError(f"mode = {mode!r}: realtime or fast")
+        if input_ not in ("topic", "serial"):
+            raise ValueError(f"input = {input_!r}: topic or serial")
+        self.cfg = cfg
+        self.mode = mode
+        self.input = input_
+        self.sim = Simulator(cfg, effects)
+        self.names = T.joint_names(self.sim.n_joints)
+        declare_ranged(self, "camera_fps", float(cfg.camera.fps), 1.0, 1000.0,
+                       "rate of /clock, /joint_states, /sim/... and camera images (Hz)")
+        self.out_dt = 1.0 / float(self.get_parameter("camera_fps").value)
+        self.duration = duration
+        self.lockstep_timeout = float(lockstep_timeout)
+        self._lock = threading.Lock()
+        self._cmd_t: deque[float] = deque()
+        self._cmd: deque[np.ndarray] = deque()
+        self._n_cmd = 0
+        self._used_cmd = 0
+        self._t = 0.0                       # sim time (s) integrated so far
+        self._next_out = self.out_dt
+        self._wall0 = time.monotonic()
+        self._epoch_ns = time.time_ns() if mode == "realtime" else 0
+        self._wait_since: float | None = None
+        self.finished = False
+
+        q = T.qos_for
+        self.pub_js = self.create_publisher(JointState, T.JOINT_STATES, q(T.JOINT_STATES))
+        self.pub_clock = self.create_publisher(Clock, T.CLOCK, q(T.CLOCK))
+        self.pub_segs = self.create_publisher(PoseArray, T.SIM_SEGMENT_POSES, q(T.SIM_SEGMENT_POSES))
+        self.pub_tq = self.create_publisher(JointState, T.SIM_JOINT_TORQUES, q(T.SIM_JOINT_TORQUES))
+        self.pub_body = self.create_publisher(PoseStamped, T.SIM_BODY_POSE, q(T.SIM_BODY_POSE))
+        self.diag = Diagnostics(self, "sandswim: simulated robot", hardware_id="sim")
+        self.renderer = None
+        if render:
+            from .render import Camera, Renderer
+
+            self.renderer = Renderer(cfg, Camera.default_for(cfg, width=image_size[0],
+                                                             height=image_size[1]))
+            self.pub_img = self.create_publisher(Image, T.CAMERA_IMAGE, q(T.CAMERA_IMAGE))
+        self.emulator = None
+        if input_ == "topic":
+            self.create_subscription(JointState, T.JOINT_COMMANDS, self._on_command,
+                                     q(T.JOINT_COMMANDS))
+        else:
+            from servo_bridge.emulator import McuEmulator
+
+            self.emulator = McuEmulator(None, calibration=cfg, on_targets=self._on_targets,
+                                        link_path=serial_link).start()
+            self.serial_path = self.emulator.link_path or self.emulator.path
+        self._publish_sample(self.sim.state_sample(), 0)
+        period = FRAME_PERIOD_S if mode == "realtime" else 0.001
+        self.create_timer(period, self._step)
+        self.create_timer(1.0, self._diagnose)
+        self._wall_last_diag = time.monotonic()
+        self._t_last_diag = 0.0
+        self.get_logger().info(
+            f"simulated robot: {cfg.robot.segments} segments, {mode}, input {input_}"
+            + (f" on {self.serial_path}" if self.emulator else "")
+            + (f", effects {', '.join(map(str, effects))}" if effects else ""))
+
+    # -- inputs ----------------------------------------------------------------------------
+    def _add_command(self, positions: np.ndarray) -> None:
+        with self._lock:
+            t = self._t
+            self._cmd_t.append(t)
+            self._cmd.append(np.asarray(positions, dtype=float))
+            self._n_cmd += 1
+            while self._cmd_t and self._cmd_t[0] < t - HISTORY_S and len(self._cmd_t) > 1:
+                self._cmd_t.popleft()
+                self._cmd.popleft()
+
+    def _on_command(self, msg: JointState) -> None:
+        try:
+            pos = msgconv.joint_positions(msg, self.names)
+        except ValueError as exc:
+            self.get_logger().warning(f"ignored /joint_commands: {exc}")
+            return
+        if not np.all(np.isfinite(pos)):
+            self.get_logger().warning("ignored /joint_commands with non-finite angles")
+            return
+        self._add_command(pos)
+
+    def _on_targets(self, angles_rad, t_ns: int) -> None:
+        """Emulator callback (its own thread): the pulses the counters produced this period."""
+        self._add_command(np.asarray(angles_rad, dtype=float))
+
+    # -- stepping --------------------------------------------------------------------------
+    def _step(self) -> None:
+        if self.finished:
+            return
+        if self.mode == "realtime":
+            target = time.monotonic() - self._wall0
+        else:
+            # lock step: a new frame once the command of the last one came (or a timeout)
+            waiting_for = self._used_cmd < self._n_cmd
+            has_source = self.emulator is not None or self.count_publishers(T.JOINT_COMMANDS) > 0
+            if has_source and not waiting_for:
+                now = time.monotonic()
+                if self._wait_since is None:
+                    self._wait_since = now
+                if now - self._wait_since < self.lockstep_timeout:
+                    return
+            self._wait_since = None
+            target = self._t + FRAME_PERIOD_S
+        if self.duration is not None:
+            target = min(target, self.duration)
+        if target <= self._t + 1e-9:
+            if self.duration is not None and self._t >= self.duration - 1e-9:
+                self.finished = True
+            return
+        with self._lock:
+            ct = np.array(self._cmd_t) if self._cmd_t else np.zeros(0)
+            cm = np.array(self._cmd) if self._cmd else np.zeros((0, self.sim.n_joints))
+            self._used_cmd = self._n_cmd
+        n_out = int(math.floor((target - self._next_out) / self.out_dt + 1e-9)) + 1
+        out_t = self._next_out + self.out_dt * np.arange(max(n_out, 0))
+        if ct.size == 0:   # nothing commanded yet: servos hold their neutral
+            ct, cm = np.zeros(1), self.sim.servo[None].copy() - self.sim.offsets
+        s = self.sim.advance(target, ct, cm, out_t)
+        with self._lock:
+            self._t = target
+        for k in range(s["t"].size):
+            self._publish_sample({key: v[k:k + 1] for key, v in s.items()}, k)
+        if s["t"].size:
+            self._next_out = float(s["t"][-1]) + self.out_dt
+
+    def _publish_sample(self, s: dict, _k: int) -> None:
+        t = float(s["t"][0])
+        ns = self._epoch_ns + int(round(t * 1e9))
+        stamp = msgconv.ns_to_stamp(ns)
+        pose = segment_poses(self.sim.body, s["head_pose"], s["joint_angle"])[0]
+        self.pub_clock.publish(Clock(clock=stamp))
+        self.pub_js.publish(msgconv.joint_state(self.names, s["joint_angle"][0], ns,
+                                                velocities=s["joint_rate"][0],
+                                                efforts=s["torque"][0]))
+        self.pub_tq.publish(msgconv.joint_state(self.names, s["joint_angle"][0], ns,
+                                                efforts=s["torque"][0]))
+        arr = PoseArray()
+        arr.header.stamp = stamp
+        arr.header.frame_id = "container"
+        arr.poses = [_pose(*p) for p in pose]
+        self.pub_segs.publish(arr)
+        body = PoseStamped()
+        body.header = arr.header
+        body.pose = _pose(pose[:, 0].mean(), pose[:, 1].mean(), pose[:, 2].mean())
+        self.pub_body.publish(body)
+        self.last_body = (t, float(pose[:, 0].mean()), float(pose[:, 1].mean()))
+        self.last_residual = float(s["residual"][0])
+        if self.renderer is not None:
+            self.pub_img.publish(msgconv.image_msg(self.renderer.render(pose, t), ns, "camera"))
+
+    def _diagnose(self) -> None:
+        now = time.monotonic()
+        rate = (self._t - self._t_last_diag) / max(now - self._wall_last_diag, 1e-9)
+        self._wall_last_diag, self._t_last_diag = now, self._t
+        level = OK if getattr(self, "last_residual", 0.0) < 1e-6 else WARN
+        self.diag.update(level, "simulating" if not self.finished else "finished",
+                         sim_time_s=f"{self._t:.3f}", realtime_factor=f"{rate:.2f}",
+                         commands=self._n_cmd, input=self.input, mode=self.mode,
+                         balance_residual=f"{getattr(self, 'last_residual', 0.0):.2e}")
+
+    def destroy_node(self):
+        if self.emulator is not None:
+            self.emulator.close()
+        return super().destroy_node()
+
+
+def main(cfg: RunConfig, effects=None, context=None, **kwargs) -> None:
+    """Run the simulated robot until Ctrl-C (or ``duration`` s of sim time)."""
+    import rclpy
+
+    from sandswim_ros.node_util import run_nodes
+
+    if not rclpy.ok(context=context):
+        rclpy.init(context=context)
+    node = SimNode(cfg, effects, context=context, **kwargs)
+    run_nodes([node], context=context)

@@ -1,0 +1,121 @@
+"""The simulated robot node over real Fast DDS: driven by the real controller node, through
+/joint_commands and through the serial stream of the emulated microcontroller (HIL)."""
+from __future__ import annotations
+
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytestmark = pytest.mark.ros
+
+
+class Watch:
+    """Subscriber node collecting what the simulated robot publishes."""
+
+    def __init__(self, ctx):
+        from diagnostic_msgs.msg import DiagnosticArray
+        from geometry_msgs.msg import PoseArray, PoseStamped
+        from rclpy.node import Node
+        from rosgraph_msgs.msg import Clock
+        from sensor_msgs.msg import JointState
+
+        from sandswim_ros import topics as T
+
+        self.node = Node("watch", context=ctx)
+        self.body, self.joints, self.clock, self.segs, self.diag = [], [], [], [], []
+        q = T.qos_for
+        self.node.create_subscription(PoseStamped, T.SIM_BODY_POSE,
+                                      lambda m: self.body.append((m.pose.position.x,
+                                                                  m.pose.position.y)),
+                                      q(T.SIM_BODY_POSE))
+        self.node.create_subscription(JointState, T.JOINT_STATES,
+                                      lambda m: self.joints.append(list(m.position)),
+                                      q(T.JOINT_STATES))
+        self.node.create_subscription(Clock, T.CLOCK, lambda m: self.clock.append(
+            m.clock.sec + 1e-9 * m.clock.nanosec), q(T.CLOCK))
+        self.node.create_subscription(PoseArray, T.SIM_SEGMENT_POSES,
+                                      lambda m: self.segs.append(len(m.poses)),
+                                      q(T.SIM_SEGMENT_POSES))
+        self.node.create_subscription(DiagnosticArray, T.DIAGNOSTICS,
+                                      lambda m: self.diag.extend(s.name for s in m.status),
+                                      q(T.DIAGNOSTICS))
+
+
+def _spin(executor, seconds: float) -> None:
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        executor.spin_once(timeout_sec=0.005)
+
+
+def _check_swims(w: Watch, min_dx: float) -> None:
+    body = np.array(w.body)
+    assert body.shape[0] > 50, body.shape
+    assert body[-1, 0] - body[0, 0] > min_dx, (body[0], body[-1])
+    assert abs(body[-1, 1] - body[0, 1]) < 0.05
+    joints = np.array(w.joints)
+    assert np.abs(joints).max() > 0.5                # the wave reached the joints
+    assert set(w.segs) == {7}
+    assert np.all(np.diff(w.clock) > 0)
+    assert "sandswim: simulated robot" in w.diag
+
+
+def test_controller_drives_the_simulated_robot_over_topics(ros_context):
+    from rclpy.executors import SingleThreadedExecutor
+
+    from controller.node import ControllerNode
+    from sandswim_core.config import default_config
+    from sim_node.node import SimNode
+
+    cfg = default_config()
+    sim = SimNode(cfg, mode="realtime", context=ros_context)
+    watch = Watch(ros_context)
+    ex = SingleThreadedExecutor(context=ros_context)
+    ex.add_node(sim)
+    ex.add_node(watch.node)
+    _spin(ex, 1.0)                                    # discovery
+    ctrl = ControllerNode(cfg, autostart=True, context=ros_context)
+    ex.add_node(ctrl)
+    try:
+        _spin(ex, 4.0)
+    finally:
+        for n in (ctrl, sim, watch.node):
+            ex.remove_node(n)
+            n.destroy_node()
+        ex.shutdown()
+    _check_swims(watch, 0.12)
+
+
+def test_hardware_in_the_loop_through_the_emulated_microcontroller(ros_context):
+    """controller -> servo bridge -> serial bytes on a pty -> emulated MCU -> simulated robot."""
+    from rclpy.executors import SingleThreadedExecutor
+
+    from controller.node import ControllerNode
+    from sandswim_core.config import default_config
+    from servo_bridge.node import ServoBridgeNode
+    from sim_node.node import SimNode
+
+    cfg = default_config()
+    link = Path(tempfile.mkdtemp()) / "mcu"
+    sim = SimNode(cfg, mode="realtime", input_="serial", serial_link=str(link),
+                  context=ros_context)
+    assert link.exists()
+    watch = Watch(ros_context)
+    bridge = ServoBridgeNode(cfg, port=str(link), context=ros_context)
+    ex = SingleThreadedExecutor(context=ros_context)
+    for n in (sim, watch.node, bridge):
+        ex.add_node(n)
+    _spin(ex, 1.0)
+    ctrl = ControllerNode(cfg, autostart=True, context=ros_context)
+    ex.add_node(ctrl)
+    try:
+        _spin(ex, 4.5)
+    finally:
+        for n in (ctrl, bridge, sim, watch.node):
+            ex.remove_node(n)
+            n.destroy_node()
+        ex.shutdown()
+    assert sim.emulator is None or sim._n_cmd > 100   # targets came from the emulated counters
+    _check_swims(watch, 0.1)
