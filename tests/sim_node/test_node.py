@@ -119,3 +119,39 @@ def test_hardware_in_the_loop_through_the_emulated_microcontroller(ros_context):
         ex.shutdown()
     assert sim.emulator is None or sim._n_cmd > 100   # targets came from the emulated counters
     _check_swims(watch, 0.1)
+
+
+def test_fast_mode_runs_ahead_of_the_wall_clock_in_lock_step(ros_context):
+    """mode=fast: the controller follows /clock (use_sim_time); sim time outruns wall time and
+    every 20 ms frame still gets its command."""
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.parameter import Parameter
+
+    from controller.node import ControllerNode
+    from sandswim_core.config import default_config
+    from sim_node.node import SimNode
+
+    cfg = default_config()
+    sim = SimNode(cfg, mode="fast", duration=6.0, context=ros_context)
+    watch = Watch(ros_context)
+    ex = SingleThreadedExecutor(context=ros_context)
+    ex.add_node(sim)
+    ex.add_node(watch.node)
+    ctrl = ControllerNode(cfg, autostart=True, context=ros_context,
+                          parameter_overrides=[Parameter("use_sim_time", value=True)])
+    ex.add_node(ctrl)
+    t0 = time.monotonic()
+    try:
+        while not sim.finished and time.monotonic() - t0 < 60:
+            ex.spin_once(timeout_sec=0.001)
+        wall = time.monotonic() - t0
+        _spin(ex, 0.3)
+    finally:
+        for n in (ctrl, sim, watch.node):
+            ex.remove_node(n)
+            n.destroy_node()
+        ex.shutdown()
+    assert sim.finished
+    assert sim._n_cmd > 0.8 * 6.0 / 0.02              # a command for (nearly) every frame
+    _check_swims(watch, 0.3)
+    print(f"fast mode: 6 s simulated in {wall:.1f} s wall")
