@@ -80,11 +80,18 @@ def write_data_file(path: Path, x, rad, density: float, box, top: float) -> None
     path.write_text("\n".join(lines) + "\n")
 
 
-def run_liggghts(procs: int, particles: int, settle: int, steps: int, workdir: Path) -> dict:
-    """Run LIGGGHTS on ``procs`` MPI ranks; returns its timing of the ``steps`` run."""
+def run_liggghts(procs: int, particles: int, settle: int, steps: int, workdir: Path,
+                 bed: str | None = None) -> dict:
+    """Run LIGGGHTS on ``procs`` MPI ranks; returns its timing of the ``steps`` run.
+    ``bed``: start from the spheres of a saved (settled) bed instead of the lattice."""
     from sim_node.dem.bed import standard_bed
 
-    x, rad, p = standard_bed(particles)
+    if bed:
+        from sim_node.dem import DemSystem
+        s = DemSystem.load(bed, threads=1)
+        x, rad, p = s.x, s.rad, s.params
+    else:
+        x, rad, p = standard_bed(particles)
     r_star = p.diameter / 4.0
     e_star = 3.0 * p.k / (4.0 * math.sqrt(r_star))
     youngs = 2.0 * (1.0 - 0.3 ** 2) * e_star
@@ -109,11 +116,13 @@ def run_liggghts(procs: int, particles: int, settle: int, steps: int, workdir: P
             "settle_wall_s": float(loops[0][0]), "process_wall_s": wall_total}
 
 
-def run_ours(particles: int, settle: int, steps: int, threads: int) -> dict:
+def run_ours(particles: int, settle: int, steps: int, threads: int, bed: str | None = None) -> dict:
     """Our engine through the CLI entry (``sandswim bench dem``) in a fresh process."""
     exe = ROOT / ".venv" / "bin" / "sandswim"
     cmd = [str(exe) if exe.exists() else "sandswim", "bench", "dem", "--particles", str(particles),
            "--steps", str(steps), "--settle-steps", str(settle), "--threads", str(threads), "--json"]
+    if bed:
+        cmd += ["--bed", bed]
     res = subprocess.run(cmd, capture_output=True, text=True)
     if res.returncode != 0:
         raise RuntimeError(f"sandswim bench dem failed:\n{res.stderr[-3000:]}")
@@ -129,6 +138,9 @@ def main(argv=None) -> int:
     ap.add_argument("--steps", type=int, default=10000, help="timed steps after settling (default 10000)")
     ap.add_argument("--ranks", default="1,2", help="LIGGGHTS MPI rank counts to run (default 1,2)")
     ap.add_argument("--threads", type=int, default=2, help="our threads (default 2)")
+    ap.add_argument("--bed", default=None,
+                    help="start both codes from this saved bed (sandswim bench dem --save) "
+                         "instead of pouring the lattice")
     ap.add_argument("--skip-liggghts", action="store_true")
     ap.add_argument("--json", action="store_true", help="also print the results as JSON")
     args = ap.parse_args(argv)
@@ -141,14 +153,15 @@ def main(argv=None) -> int:
             return 2
         for procs in [int(r) for r in args.ranks.split(",") if r]:
             with tempfile.TemporaryDirectory(prefix="liggghts-") as tmp:
-                results.append(run_liggghts(procs, args.particles, args.settle_steps, args.steps, Path(tmp)))
+                results.append(run_liggghts(procs, args.particles, args.settle_steps, args.steps,
+                                            Path(tmp), args.bed))
                 print(f"  {results[-1]['code']}: {results[-1]['particle_steps_per_s']:.3g} particle-steps/s",
                       file=sys.stderr, flush=True)
-    results.append(run_ours(args.particles, args.settle_steps, args.steps, args.threads))
+    results.append(run_ours(args.particles, args.settle_steps, args.steps, args.threads, args.bed))
     print(f"  {results[-1]['code']}: {results[-1]['particle_steps_per_s']:.3g} particle-steps/s",
           file=sys.stderr, flush=True)
 
-    print(f"\nstandard bed, {args.particles} spheres, settle {args.settle_steps} steps, "
+    print(f"\n{'saved bed ' + args.bed if args.bed else 'standard bed'}, {results[-1]['particles']} spheres, settle {args.settle_steps} steps, "
           f"timed {args.steps} steps, load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
     print(f"{'code':40s} {'wall_s':>9s} {'particle-steps/s':>17s}")
     for r in results:

@@ -47,8 +47,12 @@ def main() -> int:
         loaded = [from_run_data(load_run(b)) for b in bags]
         t_load = time.perf_counter() - t0
         t0 = time.perf_counter()
+        c0 = os.times()
         dx = diagnose(loaded)
+        c1 = os.times()
         t_dx = time.perf_counter() - t0
+        cpu = (c1.user - c0.user) + (c1.system - c0.system) + \
+            (c1.children_user - c0.children_user) + (c1.children_system - c0.children_system)
         t0 = time.perf_counter()
         write_report(dx, tmp / "out")
         t_rep = time.perf_counter() - t0
@@ -59,6 +63,7 @@ def main() -> int:
            "load_s": round(t_load, 2), "diagnose_s": round(t_dx, 2), "report_s": round(t_rep, 2),
            "total_s": round(t_load + t_dx + t_rep, 2), "simulations": dx.timings["simulations"],
            "simulation_s": round(dx.timings["simulation_s"], 2),
+           "diagnose_cpu_s": round(cpu, 2), "workers": dx.timings.get("workers"),
            "making_recordings_s": round(t_make, 2), "cores": cores,
            "load_average": os.getloadavg()[0] if hasattr(os, "getloadavg") else None}
     if args.json:

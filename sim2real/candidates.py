@@ -94,6 +94,8 @@ class Problem:
             return hit
         chi2 = np.empty(self.n_runs)
         ms = np.empty(self.n_runs)
+        if self.fast:   # the runs in parallel (when the replayer has workers)
+            self.replayer.prefetch((i, effects) for i in range(self.n_runs))
         for i, rec in enumerate(self.recordings):
             try:
                 pred = self.replayer.predict(i, effects, fast=self.fast)
@@ -107,6 +109,13 @@ class Problem:
         ev = Eval(chi2, ms)
         self._evals[key] = ev
         return ev
+
+    def evaluate_many(self, effect_lists: Sequence[Sequence[Effect]]) -> list[Eval]:
+        """:meth:`evaluate` for several effect lists, simulating what is missing in parallel."""
+        self.replayer.prefetch((i, fx) for fx in effect_lists
+                               if effect_key(fx) not in self._evals
+                               for i in range(self.n_runs))
+        return [self.evaluate(fx) for fx in effect_lists]
 
     def nominal(self) -> Eval:
         return self.evaluate([])
@@ -262,6 +271,16 @@ class Candidate:
     def fit(self, problem: Problem) -> Fit:  # pragma: no cover - interface
         raise NotImplementedError
 
+    def screening_effects(self) -> list[list[Effect]]:
+        """The effect lists of the quick grid fit (to simulate them all at once, in parallel)."""
+        specs = [(self.spec, getattr(self, "make", None))]
+        if isinstance(self, JointOffsetCandidate):
+            specs = [(self.spec, self._make(j)) for j in range(1, self.n_joints + 1)]
+        out = []
+        for spec, make in specs:
+            out += [make(v) for v in spec.grid]
+        return out
+
     def score(self, problem: Problem, fit: Fit) -> Fit:
         """Held-out (leave one run out) error and BIC of ``fit`` against the nominal model."""
         nom = problem.nominal()
@@ -321,6 +340,8 @@ def search_1d(problem: Problem, spec: ParamSpec, make: Callable[[float], list],
         uc = spec.to_u(around)
         span = 0.15 * (spec.u_hi - spec.u_lo)
         grid = [uc - span, uc, uc + span]
+    grid = [min(max(u, spec.u_lo), spec.u_hi) for u in grid]
+    problem.evaluate_many([make(spec.from_u(u)) for u in grid])
     for u in grid:
         run(u)
     span = spec.u_hi - spec.u_lo
@@ -598,7 +619,7 @@ def default_library(recordings: Sequence[Recording], exclude: Sequence[str] = ()
     n = cfg.wave.motors
     lib = [
         EffectCandidate("servo_speed_limit",
-                        ParamSpec("max_speed", "rad/s", 0.5, v_max, (1.0, 1.6, 2.5, 3.6, 5.0, 6.3),
+                        ParamSpec("max_speed", "rad/s", 0.5, v_max, (1.2, 2.2, 3.6, 5.2, 6.5),
                                   neutral=v_max, log=True, prior_mean=v_max, prior_sd=3.0),
                         EXPLANATIONS["servo_speed_limit"]),
         EffectCandidate("command_latency",
@@ -606,18 +627,18 @@ def default_library(recordings: Sequence[Recording], exclude: Sequence[str] = ()
                                   neutral=0.0, prior_mean=0.0, prior_sd=1.0),
                         EXPLANATIONS["command_latency"], n_refine=8),
         EffectCandidate("backlash",
-                        ParamSpec("width", "rad", 0.0, 0.5, (0.04, 0.1, 0.2, 0.35, 0.5),
+                        ParamSpec("width", "rad", 0.0, 0.5, (0.05, 0.13, 0.27, 0.45),
                                   neutral=0.0, prior_mean=0.0, prior_sd=2.0),
                         EXPLANATIONS["backlash"]),
         JointOffsetCandidate(n, ParamSpec("offset", "rad", -0.5, 0.5, (-0.12, 0.12),
                                           neutral=0.0, prior_mean=0.0, prior_sd=2.0),
                              EXPLANATIONS["joint_offset"]),
         EffectCandidate("tether_drag",
-                        ParamSpec("force", "N", 0.0, 10.0, (0.3, 1.0, 2.5, 5.0, 10.0),
+                        ParamSpec("force", "N", 0.0, 10.0, (0.4, 1.2, 2.6, 5.0),
                                   neutral=0.0, prior_mean=0.0, prior_sd=20.0),
                         EXPLANATIONS["tether_drag"]),
         EffectCandidate("friction_scale",
-                        ParamSpec("scale", "", 0.25, 4.0, (0.35, 0.6, 0.8, 1.25, 1.7, 2.8),
+                        ParamSpec("scale", "", 0.25, 4.0, (0.4, 0.7, 1.4, 2.5),
                                   neutral=1.0, log=True, prior_mean=1.0, prior_sd=2.0),
                         EXPLANATIONS["friction_scale"]),
         EffectCandidate("camera_scale",
@@ -626,7 +647,7 @@ def default_library(recordings: Sequence[Recording], exclude: Sequence[str] = ()
                                   neutral=1.0, prior_mean=1.0, prior_sd=1.0),
                         EXPLANATIONS["camera_scale"], n_refine=8),
         EffectCandidate("torque_limit",
-                        ParamSpec("max_torque", "N m", 0.05, 3.0, (0.1, 0.2, 0.35, 0.5, 0.7, 1.0),
+                        ParamSpec("max_torque", "N m", 0.05, 3.0, (0.15, 0.3, 0.5, 0.8),
                                   neutral=None, log=True, prior_mean=3.0, prior_sd=3.0),
                         EXPLANATIONS["torque_limit"]),
     ]

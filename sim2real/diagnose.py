@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import logging
 import math
+import os
 import time
 from dataclasses import dataclass, field
 from typing import Sequence
@@ -105,12 +106,13 @@ def _passes(fit: Fit, noise: float) -> tuple[bool, bool]:
 
 def diagnose(recordings: Sequence[Recording], library: Sequence[Candidate] | None = None,
              exclude: Sequence[str] = (), physics: str = "rft", progress=None,
-             compositions: bool = True) -> Diagnosis:
+             compositions: bool = True, workers: int | None = None) -> Diagnosis:
     """Diagnose ``recordings`` (runs of the same robot) against the nominal model.
 
     ``library``: candidate objects (default :func:`sim2real.candidates.default_library`,
     without the names in ``exclude``); ``physics``: the simulator's "rft" or "dem";
-    ``progress``: optional callable(str) told of each step (the CLI's progress bar)."""
+    ``progress``: optional callable(str) told of each step (the CLI's progress bar);
+    ``workers``: simulator processes (default: the CPU cores available, at most 4)."""
     recs = list(recordings)
     if not recs:
         raise RecordingError("no recordings to diagnose")
@@ -123,6 +125,8 @@ def diagnose(recordings: Sequence[Recording], library: Sequence[Candidate] | Non
         for k, r in enumerate(recs):
             r.name = f"{r.name}#{k + 1}"
     tell = progress or (lambda s: None)
+    if workers is None:
+        workers = default_workers()
     t0 = time.perf_counter()
     problem = Problem(recs, Replayer(recs, physics=physics))
     noise = float(np.sqrt(np.mean(problem.sigma ** 2)))
@@ -134,43 +138,50 @@ def diagnose(recordings: Sequence[Recording], library: Sequence[Candidate] | Non
     fits: dict[str, Fit] = {}
     cands = {c.name: c for c in lib}
     # quick screening fit of everything, then refinement of the cheap and the promising
-    for c in lib:
-        tell(f"fit {c.name} (screening)")
-        fits[c.name] = c.score(problem, c.fit(problem, n_refine=0))
-    physical = [c for c in lib if c.name not in POST_EFFECTS]
-    top = sorted(physical, key=lambda c: fits[c.name].chi2)[:REFINE_TOP if significant else 1]
-    for c in [c for c in lib if c.name in POST_EFFECTS] + top:
-        tell(f"fit {c.name}")
-        fits[c.name] = c.score(problem, c.fit(problem))
-    ranked = sorted(fits.values(), key=lambda f: f.heldout_error_after)
-    selected, notes = None, []
-    if significant:
-        passing = [f for f in ranked if _passes(f, noise)[1]]
-        helping = [f for f in ranked if _passes(f, noise)[0]]
-        if passing:
-            selected = min(passing[:2], key=lambda f: (f.heldout_error_after, f.bic_delta)) \
-                if len(passing) > 1 and passing[1].heldout_error_after <= \
-                AMBIGUOUS_RATIO * passing[0].heldout_error_after else passing[0]
-            alt = [f for f in passing if f is not selected
-                   and f.heldout_error_after <= AMBIGUOUS_RATIO * selected.heldout_error_after]
-            if alt:
-                notes.append(f"{alt[0].name} fits almost as well "
-                             f"(held-out {alt[0].heldout_error_after * 1000:.2f} mm vs "
-                             f"{selected.heldout_error_after * 1000:.2f} mm)")
-        elif helping and compositions:
-            # the best single effect helps but leaves a significant residual: try pairs
-            base = helping[0]
-            others = [f for f in ranked if f.name != base.name and "+" not in f.name][:2]
-            for o in others:
-                tell(f"fit {base.name}+{o.name}")
-                comp = CompositeCandidate(cands[base.name], cands[o.name])
-                fc = comp.score(problem, comp.fit(problem, base, o))
-                fits[fc.name] = fc
-                if _passes(fc, noise)[1] and fc.heldout_error_after <= \
-                        0.7 * base.heldout_error_after:
-                    if selected is None or fc.heldout_error_after < selected.heldout_error_after:
-                        selected = fc
-            ranked = sorted(fits.values(), key=lambda f: f.heldout_error_after)
+    tell(f"screening ({workers} worker{'s' if workers > 1 else ''})")
+    problem.replayer.set_workers(workers)
+    try:
+        problem.evaluate_many([fx for c in lib if c.name not in POST_EFFECTS
+                               for fx in c.screening_effects()])
+        for c in lib:
+            tell(f"fit {c.name} (screening)")
+            fits[c.name] = c.score(problem, c.fit(problem, n_refine=0))
+        physical = [c for c in lib if c.name not in POST_EFFECTS]
+        top = sorted(physical, key=lambda c: fits[c.name].chi2)[:REFINE_TOP if significant else 1]
+        for c in [c for c in lib if c.name in POST_EFFECTS] + top:
+            tell(f"fit {c.name}")
+            fits[c.name] = c.score(problem, c.fit(problem))
+        ranked = sorted(fits.values(), key=lambda f: f.heldout_error_after)
+        selected, notes = None, []
+        if significant:
+            passing = [f for f in ranked if _passes(f, noise)[1]]
+            helping = [f for f in ranked if _passes(f, noise)[0]]
+            if passing:
+                selected = min(passing[:2], key=lambda f: (f.heldout_error_after, f.bic_delta)) \
+                    if len(passing) > 1 and passing[1].heldout_error_after <= \
+                    AMBIGUOUS_RATIO * passing[0].heldout_error_after else passing[0]
+                alt = [f for f in passing if f is not selected
+                       and f.heldout_error_after <= AMBIGUOUS_RATIO * selected.heldout_error_after]
+                if alt:
+                    notes.append(f"{alt[0].name} fits almost as well "
+                                 f"(held-out {alt[0].heldout_error_after * 1000:.2f} mm vs "
+                                 f"{selected.heldout_error_after * 1000:.2f} mm)")
+            elif helping and compositions:
+                # the best single effect helps but leaves a significant residual: try pairs
+                base = helping[0]
+                others = [f for f in ranked if f.name != base.name and "+" not in f.name][:2]
+                for o in others:
+                    tell(f"fit {base.name}+{o.name}")
+                    comp = CompositeCandidate(cands[base.name], cands[o.name])
+                    fc = comp.score(problem, comp.fit(problem, base, o))
+                    fits[fc.name] = fc
+                    if _passes(fc, noise)[1] and fc.heldout_error_after <= \
+                            0.7 * base.heldout_error_after:
+                        if selected is None or fc.heldout_error_after < selected.heldout_error_after:
+                            selected = fc
+                ranked = sorted(fits.values(), key=lambda f: f.heldout_error_after)
+    finally:
+        problem.replayer.close()
     t_fit = time.perf_counter()
     # final replay of the selection, every effect through the simulator
     tell("replay")
@@ -186,11 +197,24 @@ def diagnose(recordings: Sequence[Recording], library: Sequence[Candidate] | Non
                    list(problem.sigma), problem, notes=notes)
     dx.explanation = explain(dx, cands)
     dx.timings = {"compare_s": t_cmp - t0, "fit_s": t_fit - t_cmp,
-                  "total_s": time.perf_counter() - t0, "simulations": problem.replayer.n_sims,
+                  "total_s": time.perf_counter() - t0, "simulations": problem.replayer.n_sims, "workers": workers,
                   "simulation_s": problem.replayer.sim_wall_s}
     log.info("diagnosis: %s in %.1f s (%d simulations)", dx.report_dict()["selected"],
              dx.timings["total_s"], problem.replayer.n_sims)
     return dx
+
+
+def default_workers() -> int:
+    """Simulator processes: ``SANDSWIM_DIAGNOSE_WORKERS`` or the cores available (max 4)."""
+    env = os.environ.get("SANDSWIM_DIAGNOSE_WORKERS")
+    if env:
+        try:
+            return max(1, int(env))
+        except ValueError:
+            raise RecordingError(f"SANDSWIM_DIAGNOSE_WORKERS = {env!r}: must be an integer") \
+                from None
+    n = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    return max(1, min(4, n or 1))
 
 
 def _fmt_params(fit: Fit) -> str:

@@ -60,7 +60,17 @@ class _Raw:
     t: np.ndarray
     head: np.ndarray
     tail: np.ndarray
-    result: object
+
+
+def _run_job(job: tuple) -> tuple:
+    """Simulate one run (module-level so worker processes can run it): returns sample times,
+    head and tail marker tracks and the wall time (s)."""
+    cfg, ct, cm, effects, physics, t_end, opts = job
+    w0 = time.perf_counter()
+    res = simulate(cfg, ct, cm, effects=effects, physics=physics, output_dt=OUTPUT_DT,
+                   t_end=t_end, **opts)
+    return (np.asarray(res.t), np.asarray(res.head_xy), np.asarray(res.tail_xy),
+            time.perf_counter() - w0)
 
 
 class Replayer:
@@ -80,6 +90,16 @@ class Replayer:
         self._cache: dict[tuple, _Raw] = {}
         self.n_sims = 0
         self.sim_wall_s = 0.0
+        self._pool = None
+
+    def _job(self, i: int, effects: Sequence[Effect]) -> tuple:
+        rec = self.recordings[i]
+        t_end = max(rec.head_t[-1], rec.tail_t[-1], rec.commands_t[-1]) + FRAME_PERIOD_S
+        opts = dict(self.sim_options)
+        if self.physics == "rft":
+            opts["dt"] = self.dt
+        return (rec.config, rec.commands_t, rec.commands, list(effects), self.physics,
+                float(t_end), opts)
 
     def raw(self, i: int, effects: Sequence[Effect] = ()) -> _Raw:
         """The simulated run of recording ``i`` under ``effects`` (all passed to the simulator)."""
@@ -87,19 +107,53 @@ class Replayer:
         hit = self._cache.get(key)
         if hit is not None:
             return hit
-        rec = self.recordings[i]
-        t_end = max(rec.head_t[-1], rec.tail_t[-1], rec.commands_t[-1]) + FRAME_PERIOD_S
-        w0 = time.perf_counter()
-        opts = dict(self.sim_options)
-        if self.physics == "rft":
-            opts["dt"] = self.dt
-        res = simulate(rec.config, rec.commands_t, rec.commands, effects=list(effects),
-                       physics=self.physics, output_dt=OUTPUT_DT, t_end=float(t_end), **opts)
-        self.sim_wall_s += time.perf_counter() - w0
+        t, head, tail, wall = _run_job(self._job(i, effects))
+        self.sim_wall_s += wall
         self.n_sims += 1
-        raw = _Raw(np.asarray(res.t), np.asarray(res.head_xy), np.asarray(res.tail_xy), res)
+        raw = _Raw(t, head, tail)
         self._cache[key] = raw
         return raw
+
+    def prefetch(self, jobs: Iterable[tuple[int, Sequence[Effect]]]) -> None:
+        """Simulate the (recording index, simulated effects) pairs not cached yet, in parallel
+        on ``workers`` processes when there are several (set by :meth:`set_workers`)."""
+        todo, seen = [], set()
+        for i, fx in jobs:
+            fx = [e for e in fx if e.name not in POST_EFFECTS]
+            key = (i, effect_key(fx))
+            if key in self._cache or key in seen:
+                continue
+            seen.add(key)
+            todo.append((key, self._job(i, fx)))
+        if not todo:
+            return
+        if self._pool is None or len(todo) < 2:
+            for key, job in todo:
+                self.raw(key[0], job[3])
+            return
+        # longest runs first for load balance
+        todo.sort(key=lambda kj: -float(kj[1][5]))
+        w0 = time.perf_counter()
+        for (key, _), (t, head, tail, _wall) in zip(
+                todo, self._pool.map(_run_job, [j for _, j in todo], chunksize=1)):
+            self._cache[key] = _Raw(t, head, tail)
+            self.n_sims += 1
+        self.sim_wall_s += time.perf_counter() - w0
+
+    def set_workers(self, workers: int) -> None:
+        """Use ``workers`` processes for :meth:`prefetch` (1 = in this process)."""
+        self.close()
+        if workers > 1:
+            import concurrent.futures as cf  # noqa: PLC0415
+            import multiprocessing as mp  # noqa: PLC0415
+
+            ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else None
+            self._pool = cf.ProcessPoolExecutor(workers, mp_context=ctx)
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown()
+            self._pool = None
 
     def predict(self, i: int, effects: Sequence[Effect] = (), fast: bool = True) -> Prediction:
         """Markers of recording ``i`` under ``effects`` at its tracking times (unaligned)."""

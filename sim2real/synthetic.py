@@ -59,41 +59,38 @@ def make_recordings(frequencies: Sequence[float] = (1.0, 1.5, 2.0), cycles: int 
             for k, f in enumerate(frequencies)]
 
 
-def make_tracked_recording(frequency: float, cycles: int = 3, effects: Iterable[Effect] = (),
-                           seed: int = 0, cfg: RunConfig | None = None,
-                           resolution: tuple[int, int] = (640, 360),
-                           name: str | None = None) -> Recording:
-    """End to end: simulate, render the overhead camera video (sim_node.render, camera at the
-    default 1.5 m), run the tracker (tracking.pipeline) on the frames and return the tracked
-    markers as the recording (the tracker's own noise and biases, no added noise)."""
+def render_run(frequency: float, cycles: int = 3, effects: Iterable[Effect] = (),
+               seed: int = 0, cfg: RunConfig | None = None,
+               resolution: tuple[int, int] = (480, 270)):
+    """Simulate the wave at ``frequency`` with ``effects`` and render the overhead camera
+    (sim_node.render, default camera 1.5 m above the container, one frame per camera period).
+    Returns (cfg, commands_t, commands, frames [(t, BGR image)], calibration mapping of
+    CONTRACT §7)."""
     from sim_node.render import Camera, Renderer, RenderOptions  # noqa: PLC0415 - OpenCV
-    from tracking import link  # noqa: PLC0415
-    from tracking.calibration import from_mapping  # noqa: PLC0415
-    from tracking.pipeline import track_frames  # noqa: PLC0415
 
     cfg = (cfg or default_config()).with_changes(wave={"frequency": float(frequency)})
     duration = run_duration(cfg, frequency, cycles)
     ct, cm = wave_commands(cfg, frequency, duration)
     res = simulate(cfg, ct, cm, effects=list(effects), output_dt=1.0 / cfg.camera.fps,
                    t_end=duration)
-    cam = Camera.default_for(cfg).with_resolution(*resolution)
-    ren = Renderer(cfg, cam, RenderOptions(seed=seed))
-    calib = from_mapping(ren.calibration_dict())
-    frames = ((float(t), ren.render(pose, float(t))) for t, pose in zip(res.t, res.segment_pose))
-    times, obs, tracker = track_frames(frames, calib, cfg)
-    out = {}
-    for n in ("head", "tail"):
-        px = np.array([[o.x, o.y] for o in obs[n]], float).reshape(-1, 2)
-        st = np.array([o.status for o in obs[n]], dtype=object)
-        world = np.full_like(px, np.nan)
-        ok = np.all(np.isfinite(px), axis=1)
-        world[ok] = calib.image_to_world(px[ok])
-        world, st = link.fill_gaps(times, world, st, tracker.max_gap, tracker.max_predict)
-        keep = np.all(np.isfinite(world), axis=1) & np.isin(st, (link.DETECTED,
-                                                                  link.INTERPOLATED))
-        out[n] = (times[keep], world[keep])
-    label = name or f"f{frequency:g}Hz"
-    return Recording(label, cfg, ct, cm, out["head"][0], out["head"][1], out["tail"][0],
-                     out["tail"][1], meta={"frequency": float(frequency),
-                                           "truth": [e.to_dict() for e in effects],
-                                           "tracked": True})
+    ren = Renderer(cfg, Camera.default_for(cfg).with_resolution(*resolution),
+                   RenderOptions(seed=seed))
+    frames = [(float(t), ren.render(pose, float(t))) for t, pose in zip(res.t, res.segment_pose)]
+    return cfg, ct, cm, frames, ren.calibration_dict()
+
+
+def make_tracked_recording(frequency: float, cycles: int = 3, effects: Iterable[Effect] = (),
+                           seed: int = 0, cfg: RunConfig | None = None,
+                           resolution: tuple[int, int] = (480, 270),
+                           name: str | None = None) -> Recording:
+    """End to end: :func:`render_run`, then the tracker (tracking.pipeline) on the frames; the
+    tracked markers are the recording (the tracker's own noise and biases, no added noise)."""
+    from tracking.calibration import from_mapping  # noqa: PLC0415 - OpenCV
+
+    from .tracked import track_images  # noqa: PLC0415
+
+    cfg, ct, cm, frames, calib_map = render_run(frequency, cycles, effects, seed, cfg, resolution)
+    ht, h, tt, tl = track_images(frames, from_mapping(calib_map), cfg)
+    return Recording(name or f"f{frequency:g}Hz", cfg, ct, cm, ht, h, tt, tl,
+                     meta={"frequency": float(frequency), "truth": [e.to_dict() for e in effects],
+                           "tracked": True})

@@ -32,12 +32,18 @@ def register(sub) -> None:
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("bags", nargs="+", metavar="BAG", help="recorded runs (.mcap), one per run")
     p.add_argument("--out", required=True, metavar="DIR", help="output directory (created)")
+    p.add_argument("--calibration", default=None, metavar="CALIB.yaml",
+                   help="tracking calibration (CONTRACT §7) for bags that hold camera images "
+                        "but no /tracking topics: the tracker is run on their video first")
     p.add_argument("--physics", choices=("rft", "dem"), default="rft",
                    help="nominal model's medium physics (default rft; dem is much slower)")
     p.add_argument("--exclude", default="", metavar="NAME,...",
                    help="candidate effects to leave out of the library (comma-separated)")
     p.add_argument("--no-compositions", action="store_true",
                    help="never combine two effects")
+    p.add_argument("--workers", type=int, default=None, metavar="K",
+                   help="simulator processes, >= 1 (default: the CPU cores available, at most "
+                        "4; or SANDSWIM_DIAGNOSE_WORKERS)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
 
@@ -56,9 +62,13 @@ def run(args) -> int:
     if unknown:
         raise UserError(f"--exclude: unknown effect(s) {', '.join(unknown)}; known: "
                         f"{', '.join(EXPLANATIONS)}")
+    if args.workers is not None and args.workers < 1:
+        raise UserError(f"--workers = {args.workers}: must be >= 1")
     recs = []
     for path in args.bags:
         run_data = load_run(path)
+        if not run_data.has_tracking:
+            run_data = _track(run_data, args.calibration, log)
         recs.append(from_run_data(run_data))
         log.info("loaded %s: %d commands, %d head / %d tail samples", path,
                  run_data.commands_t.size, recs[-1].head_t.size, recs[-1].tail_t.size)
@@ -71,7 +81,7 @@ def run(args) -> int:
 
     try:
         dx = diagnose(recs, exclude=exclude, physics=args.physics, progress=progress,
-                      compositions=not args.no_compositions)
+                      compositions=not args.no_compositions, workers=args.workers)
     finally:
         if bar is not None:
             bar.close()
@@ -84,3 +94,20 @@ def run(args) -> int:
           f"{dx.timings['simulations']} simulations)")
     print(rep["explanation"])
     return 0
+
+
+def _track(run_data, calibration, log):
+    """Fill a bag's missing /tracking/head,/tail by running the tracker on its camera images."""
+    from sandswim_core.errors import UserError
+    from sim2real.tracked import track_images
+    from tracking.calibration import load_calibration
+
+    if calibration is None:
+        raise UserError(f"{run_data.path}: no /tracking/head + /tracking/tail, only camera "
+                        f"images ({run_data.image_topic}): give --calibration CALIB.yaml so the "
+                        f"tracker can be run on them")
+    calib = load_calibration(calibration)
+    log.info("tracking %d frames of %s", run_data.image_count, run_data.path)
+    ht, h, tt, tl = track_images(run_data.images(), calib, run_data.config)
+    run_data.head_t, run_data.head, run_data.tail_t, run_data.tail = ht, h, tt, tl
+    return run_data

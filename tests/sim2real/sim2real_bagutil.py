@@ -27,3 +27,19 @@ def write_recording_bag(rec, path: Path) -> Path:
         for t, (x, y) in zip(rec.tail_t, rec.tail):
             w.write(T.TRACKING_TAIL, mc.point_stamped(x, y, mast, ns(t)), ns(t) + 2000)
     return path
+
+
+def write_video_bag(cfg, commands_t, commands, frames, path: Path) -> Path:
+    """run_config, /joint_commands and /camera/image_raw (bgr8), no tracking topics."""
+    names = T.joint_names(commands.shape[1])
+
+    def ns(t: float) -> int:
+        return T0_NS + mc.seconds_to_ns(float(t))
+
+    with BagWriter(path, chunk_size=8 << 20) as w:
+        w.write(T.RUN_CONFIG, mc.string_msg(cfg.to_yaml()), T0_NS - 1_000_000)
+        for t, q in zip(commands_t, commands):
+            w.write(T.JOINT_COMMANDS, mc.joint_state(names, q, ns(t)), ns(t) + 1000)
+        for t, img in frames:
+            w.write(T.CAMERA_IMAGE, mc.image_msg(img, ns(t)), ns(t) + 3000)
+    return path
