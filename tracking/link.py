@@ -114,6 +114,8 @@ class FrameTracker:
         self.swaps: list[SwapEvent] = []
         self.frame_index = 0
         self._last_global = -10**9
+        self._last_t: float | None = None
+        self._frame_dt = 0.01          # s, refined from the frame times
 
     # ---- set-up on the first frame ------------------------------------------------------------------
     def _init_specs(self, img: np.ndarray) -> None:
@@ -163,6 +165,11 @@ class FrameTracker:
         """Track both markers in frame ``img`` taken at ``t`` s; returns name -> Observation."""
         if self.specs is None:
             self._init_specs(img)
+        if self._last_t is not None and t > self._last_t:
+            # Typical frame interval (s), robust to the odd dropped frame.
+            self._frame_dt += 0.1 * (min(t - self._last_t, 3 * self._frame_dt) - self._frame_dt) \
+                if self.frame_index > 1 else (t - self._last_t) - self._frame_dt
+        self._last_t = t
         found: dict[str, locate.Candidate | None] = {n: None for n in NAMES}
         for n in NAMES:
             st = self.states[n]
@@ -199,7 +206,7 @@ class FrameTracker:
         dt = t - st.t_last
         speed = float(np.hypot(*st.vel))
         half = 1.5 * self.radius + 3.0 + 0.5 * speed * dt
-        if dt > 0.03:  # after misses the marker may have turned: widen with the time missed
+        if dt > 1.5 * self._frame_dt:  # after misses it may have turned: widen with the time missed
             half += min(self._max_step_px(dt), 8 * self.radius)
         spec = self.specs[st.name]
         refresh = st.noise is None or st.noise_age >= 10
