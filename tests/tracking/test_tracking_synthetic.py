@@ -186,3 +186,22 @@ def test_lateral_amplitudes_match_the_truth(synthetic):
             assert cyc[f"{name}_lateral_amplitude"] == pytest.approx(0.5 * (y.max() - y.min()),
                                                                       abs=1e-3)
             assert cyc["speed"] == pytest.approx(SPEED, rel=0.03)
+
+
+def test_full_resolution_uses_the_downsampled_window_accurately(tmp_path):
+    """At 1280 x 720 the marker is ~12 px in radius and is searched in a 2x area-downsampled
+    window: still sub-millimetre (and sub-pixel) on the default camera."""
+    from sim_node.render import Camera, RenderOptions
+    from tracking.artificial import make_video
+    from tracking.preprocess import working_factor
+
+    cfg = small_config()
+    cam = Camera.default_for(cfg)
+    sv = make_video(tmp_path / "hd.mp4", cfg, cam, RenderOptions(seed=41), duration=0.5,
+                    speed=SPEED)
+    cal = load_calibration(sv.calibration)
+    assert working_factor(cal.marker_radius_px()) == 2
+    res = pipeline.track_video(sv.video, cal, cfg)
+    assert np.all(res.head_status == link.DETECTED) and np.all(res.tail_status == link.DETECTED)
+    for est, truth in ((res.head, sv.head), (res.tail, sv.tail)):
+        assert rms(position_errors(est, truth)) < 0.5e-3
