@@ -25,8 +25,13 @@ class Watch:
         from sandswim_ros import topics as T
 
         self.node = Node("watch", context=ctx)
+        from sensor_msgs.msg import Image
+
         self.body, self.joints, self.clock, self.segs, self.diag = [], [], [], [], []
+        self.images = []
         q = T.qos_for
+        self.node.create_subscription(Image, T.CAMERA_IMAGE, lambda m: self.images.append(
+            (m.width, m.height, m.encoding, len(m.data))), q(T.CAMERA_IMAGE))
         self.node.create_subscription(PoseStamped, T.SIM_BODY_POSE,
                                       lambda m: self.body.append((m.pose.position.x,
                                                                   m.pose.position.y)),
@@ -70,7 +75,7 @@ def test_controller_drives_the_simulated_robot_over_topics(ros_context):
     from sim_node.node import SimNode
 
     cfg = default_config()
-    sim = SimNode(cfg, mode="realtime", context=ros_context)
+    sim = SimNode(cfg, mode="realtime", render=True, image_size=(320, 180), context=ros_context)
     watch = Watch(ros_context)
     ex = SingleThreadedExecutor(context=ros_context)
     ex.add_node(sim)
@@ -86,6 +91,9 @@ def test_controller_drives_the_simulated_robot_over_topics(ros_context):
             n.destroy_node()
         ex.shutdown()
     _check_swims(watch, 0.12)
+    # the rendered overhead camera (best effort QoS: most frames arrive)
+    assert len(watch.images) > 100
+    assert set(watch.images) == {(320, 180, "bgr8", 320 * 180 * 3)}
 
 
 def test_hardware_in_the_loop_through_the_emulated_microcontroller(ros_context):
