@@ -173,3 +173,14 @@ def test_seed_fine_body_matches_the_plain_chain():
     assert res_f.segment_pose.shape[1] == 7
     assert abs(m_f.eta - m.eta) < 0.003 * m.eta
     assert np.allclose(m_f.torque_amplitude, m.torque_amplitude, rtol=0.02)
+
+
+def test_swims_along_its_start_heading_anywhere():
+    """Frame invariance: a rotated, shifted start gives the same swim, rotated and shifted."""
+    _, m = run_wave(CFG, 1.0, cycles=1)
+    turned = CFG.with_changes(robot={"start": {"x": 0.6, "y": 0.1, "heading": 2.0}})
+    res, m_t = run_wave(turned, 1.0, cycles=1)
+    assert m_t.speed == pytest.approx(m.speed, rel=1e-6)
+    d = res.body_xy[-1] - res.body_xy[0]
+    assert abs(math.atan2(d[1], d[0]) - 2.0) < 0.15
+    assert np.allclose(res.body_xy[0], [0.6, 0.1]) and res.heading[0] == pytest.approx(2.0)
