@@ -2,9 +2,7 @@
 /joint_commands and through the serial stream of the emulated microcontroller (HIL)."""
 from __future__ import annotations
 
-import tempfile
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -96,7 +94,7 @@ def test_controller_drives_the_simulated_robot_over_topics(ros_context):
     assert set(watch.images) == {(320, 180, "bgr8", 320 * 180 * 3)}
 
 
-def test_hardware_in_the_loop_through_the_emulated_microcontroller(ros_context):
+def test_hardware_in_the_loop_through_the_emulated_microcontroller(ros_context, tmp_path):
     """controller -> servo bridge -> serial bytes on a pty -> emulated MCU -> simulated robot."""
     from rclpy.executors import SingleThreadedExecutor
 
@@ -106,7 +104,7 @@ def test_hardware_in_the_loop_through_the_emulated_microcontroller(ros_context):
     from sim_node.node import SimNode
 
     cfg = default_config()
-    link = Path(tempfile.mkdtemp()) / "mcu"
+    link = tmp_path / "mcu"
     sim = SimNode(cfg, mode="realtime", input_="serial", serial_link=str(link),
                   context=ros_context)
     assert link.exists()
