@@ -469,19 +469,24 @@ class JointOffsetCandidate(Candidate):
         self.n_refine = n_refine
         self.refine_joints = refine_joints
 
-    def _make(self, j: int):
-        return lambda v: [] if v == 0.0 else [effect("joint_offset", joint=j, offset=float(v))]
+    def _make(self, j: int, base: Sequence[Effect] = ()):
+        base = list(base)
+        return lambda v: base + ([] if v == 0.0 else
+                                 [effect("joint_offset", joint=j, offset=float(v))])
 
-    def fit(self, problem: Problem, n_refine: int | None = None) -> Fit:
+    def fit(self, problem: Problem, n_refine: int | None = None,
+            base: Sequence[Effect] = ()) -> Fit:
+        """Fit every joint's offset (grid), refine the best ``refine_joints``; ``base``: effects
+        held fixed underneath (for compositions)."""
         n_refine = self.n_refine if n_refine is None else n_refine
-        hists = {j: search_1d(problem, self.spec, self._make(j), n_refine=0)
-                 for j in range(1, self.n_joints + 1)}
+        mk = {j: self._make(j, base) for j in range(1, self.n_joints + 1)}
+        problem.evaluate_many([mk[j](v) for j in mk for v in self.spec.grid])
+        hists = {j: search_1d(problem, self.spec, mk[j], n_refine=0) for j in mk}
         best = sorted(hists, key=lambda j: min(_hist_arrays(dict(hists[j]), self.spec)[1]))
         for j in best[:self.refine_joints]:
             if n_refine:
-                hists[j] = search_1d_continue(problem, self.spec, self._make(j), hists[j],
-                                              n_refine)
-        fits = {j: fit_from_history(self.name, self.spec, hists[j], problem, self._make(j),
+                hists[j] = search_1d_continue(problem, self.spec, mk[j], hists[j], n_refine)
+        fits = {j: fit_from_history(self.name, self.spec, hists[j], problem, mk[j],
                                     self.name, {"joint": j}) for j in best[:self.refine_joints]}
         jb = min(fits, key=lambda j: fits[j].chi2)
         fit = fits[jb]
@@ -540,7 +545,8 @@ class CompositeCandidate(Candidate):
     def fit(self, problem: Problem, fit_a: Fit | None = None, fit_b: Fit | None = None) -> Fit:
         fit_a = fit_a or self.first.fit(problem)
         fit_b = fit_b or self.second.fit(problem)
-        fx_a, fx_b = list(fit_a.effects), list(fit_b.effects)
+        fx_a = [e for e in fit_a.effects if e.name == self.first.name]
+        fx_b = [e for e in fit_b.effects if e.name == self.second.name]
         fa = fb = None
         for _ in range(self.rounds):
             fb = _refit(self.second, problem, fx_a, fit_b)

@@ -30,7 +30,8 @@ import numpy as np
 
 from .candidates import (Candidate, CompositeCandidate, EffectCandidate, Fit, Problem,
                          default_library)
-from .locate import Location, RunComparison, compare_runs, excess, locate
+from .locate import (Location, RunComparison, compare_runs, excess, locate,
+                     mismatch_threshold)
 from .recording import Recording, RecordingError
 from .replay import POST_EFFECTS, Replayer
 
@@ -166,19 +167,28 @@ def diagnose(recordings: Sequence[Recording], library: Sequence[Candidate] | Non
                     notes.append(f"{alt[0].name} fits almost as well "
                                  f"(held-out {alt[0].heldout_error_after * 1000:.2f} mm vs "
                                  f"{selected.heldout_error_after * 1000:.2f} mm)")
-            elif helping and compositions:
-                # the best single effect helps but leaves a significant residual: try pairs
-                base = helping[0]
-                others = [f for f in ranked if f.name != base.name and "+" not in f.name][:2]
-                for o in others:
-                    tell(f"fit {base.name}+{o.name}")
-                    comp = CompositeCandidate(cands[base.name], cands[o.name])
-                    fc = comp.score(problem, comp.fit(problem, base, o))
-                    fits[fc.name] = fc
-                    if _passes(fc, noise)[1] and fc.heldout_error_after <= \
-                            0.7 * base.heldout_error_after:
-                        if selected is None or fc.heldout_error_after < selected.heldout_error_after:
-                            selected = fc
+            base = selected or (helping[0] if helping else None)
+            if compositions and base is not None and "+" not in base.name and \
+                    _residual_significant(base, problem):
+                # the best single effect helps but leaves a significant residual: screen every
+                # other effect on top of it (and on top of a single effect that fits about as
+                # well), then fit the two best pairs jointly
+                bases = [base] + [f for f in helping if f is not base and "+" not in f.name and
+                                  f.heldout_error_after <= AMBIGUOUS_RATIO *
+                                  base.heldout_error_after][:1]
+                comp = None
+                for b in bases:
+                    c2 = _best_composition(problem, lib, cands, b, noise, tell)
+                    if c2 is not None and (comp is None or
+                                           c2.heldout_error_after < comp.heldout_error_after):
+                        comp = c2
+                if comp is not None:
+                    fits[comp.name] = comp
+                    if _passes(comp, noise)[1] and \
+                            comp.heldout_error_after <= 0.7 * base.heldout_error_after and \
+                            comp.chi2 - base.chi2 + (comp.n_params - base.n_params) * \
+                            math.log(problem.n_obs) <= BIC_MIN:
+                        selected = comp
                 ranked = sorted(fits.values(), key=lambda f: f.heldout_error_after)
     finally:
         problem.replayer.close()
@@ -202,6 +212,37 @@ def diagnose(recordings: Sequence[Recording], library: Sequence[Candidate] | Non
     log.info("diagnosis: %s in %.1f s (%d simulations)", dx.report_dict()["selected"],
              dx.timings["total_s"], problem.replayer.n_sims)
     return dx
+
+
+def _residual_significant(fit: Fit, problem: Problem) -> bool:
+    """Does ``fit`` still leave a significant systematic residual in some run?"""
+    return any(excess(float(ms), float(s)) > mismatch_threshold(float(s))
+               for ms, s in zip(fit.ms_runs, problem.sigma))
+
+
+def _best_composition(problem: Problem, lib, cands: dict, base: Fit, noise: float,
+                      tell) -> Fit | None:
+    """Screen each other candidate with ``base``'s effects held underneath, fit the two most
+    promising pairs jointly (alternating refits) and return the best pair by held-out error."""
+    base_fx = [e for e in base.effects if e.name == base.name]
+    partners = []
+    for c in lib:
+        if c.name == base.name:
+            continue
+        tell(f"screen {c.name} on top of {base.name}")
+        if isinstance(c, EffectCandidate):
+            f = c.fit(problem, base=base_fx, n_refine=0)
+        else:
+            f = c.fit(problem, n_refine=0, base=base_fx)
+        partners.append((f.chi2, c.name, f))
+    best = None
+    for _, name, f in sorted(partners, key=lambda x: x[0])[:2]:
+        tell(f"fit {base.name}+{name}")
+        comp = CompositeCandidate(cands[base.name], cands[name])
+        fc = comp.score(problem, comp.fit(problem, base, f))
+        if best is None or fc.heldout_error_after < best.heldout_error_after:
+            best = fc
+    return best
 
 
 def default_workers() -> int:

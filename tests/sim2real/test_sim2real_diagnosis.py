@@ -99,3 +99,15 @@ def test_disturbance_outside_library_is_unexplained(tmp_path):
     assert rep["significant_mismatch"] is True
     assert rep["selected"] == [], rep["selected"]
     assert "Unexplained" in rep["explanation"]
+
+
+@full_only
+def test_two_effects_are_composed_when_one_is_not_enough(tmp_path):
+    truth = {"backlash": {"width": 0.12}, "friction_scale": {"scale": 1.4}}
+    recs = make_recordings(effects=[effect(n, **p) for n, p in truth.items()], noise=NOISE,
+                           seed=7)
+    rep = _diagnose_bags(tmp_path, recs)
+    assert sorted(s["effect"] for s in rep["selected"]) == sorted(truth), rep["explanation"]
+    for s in rep["selected"]:
+        for key, true in truth[s["effect"]].items():
+            assert s["parameters"][key] == pytest.approx(true, rel=0.2)
