@@ -32,7 +32,7 @@ from sandswim_core.config import default_config  # noqa: E402
 from sandswim_core.errors import UserError  # noqa: E402
 from sim_node.model import medium_from_preset, seed_body_config  # noqa: E402
 from sim_node.runs import run_wave  # noqa: E402
-from sim_node.simulate import warm_up  # noqa: E402
+from sim_node.simulate import DEFAULT_DT, warm_up  # noqa: E402
 from sim_node.theory import smooth_body_eta  # noqa: E402
 
 CYCLES = 3
@@ -180,7 +180,7 @@ def main() -> int:
            f"({datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC, "
            f"{time.perf_counter() - t_start:.0f} s on {host}). Medium preset "
            f"`{base.medium.preset}` (CONTRACT §6), quasi-static body, reference servo model, "
-           "integration step 2 ms, 4 Gauss points per segment (converged: see "
+           f"integration step {DEFAULT_DT * 1e3:g} ms, 4 Gauss points per segment (converged: see "
            "`tests/sim_node/test_physics.py::test_quadrature_and_time_step_converged`).\n\n"
            + "\n".join(sections))
     print(doc)

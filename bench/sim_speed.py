@@ -47,13 +47,13 @@ def physics_only(cfg, f: float, cycles: int, repeat: int = 3) -> dict:
             "us_per_step_cpu": 1e6 * best_cpu / max(steps, 1)}
 
 
-def full_sim_run(cfg, freqs, cycles: int) -> dict:
+def full_sim_run(cfg, freqs, cycles: int, bags: bool = True) -> dict:
     sys.path.insert(0, str(ROOT))
     from sandswim_ros.cli.sim_run import simulate_sweep
 
     with tempfile.TemporaryDirectory() as tmp:
         w0, c0 = time.perf_counter(), time.process_time()
-        s = simulate_sweep(cfg, freqs, cycles=cycles, out=Path(tmp), progress=False)
+        s = simulate_sweep(cfg, freqs, cycles=cycles, out=Path(tmp), bags=bags, progress=False)
         wall, cpu = time.perf_counter() - w0, time.process_time() - c0
     sim_t = sum(r["sim_time_s"] for r in s["runs"])
     return {"frequencies": freqs, "sim_time_s": sim_t, "wall_s": wall, "cpu_s": cpu,
@@ -75,8 +75,9 @@ def main() -> int:
         warm_up(cfg)
         rows.append(physics_only(cfg, 1.0, args.cycles, repeat=1))
     full = full_sim_run(base, [0.25, 0.5, 0.75, 1.0], args.cycles)
+    nobags = full_sim_run(base, [0.25, 0.5, 0.75, 1.0], args.cycles, bags=False)
     out = {"host_cpus": os.cpu_count(), "load_average": os.getloadavg()[0],
-           "physics": rows, "sim_run_7_segments": full}
+           "physics": rows, "sim_run_7_segments": full, "sim_run_7_segments_no_bags": nobags}
     if args.json:
         print(json.dumps(out, indent=2))
         return 0
@@ -90,6 +91,9 @@ def main() -> int:
     print(f"sim-run (7 segments, 0.25/0.5/0.75/1 Hz, {args.cycles} cycles, bags written): "
           f"{full['sim_time_s']:.1f} s simulated in {full['wall_s']:.2f} s wall "
           f"({full['x_realtime_wall']:.0f}x real time; {full['x_realtime_cpu']:.0f}x per CPU second)")
+    print(f"sim-run --no-bags (same runs, summary.json only): {nobags['sim_time_s']:.1f} s simulated "
+          f"in {nobags['wall_s']:.2f} s wall ({nobags['x_realtime_wall']:.0f}x real time; "
+          f"{nobags['x_realtime_cpu']:.0f}x per CPU second)")
     return 0
 
 

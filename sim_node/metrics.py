@@ -66,11 +66,19 @@ def chain_points(seg_pose: np.ndarray, seg_len: float) -> np.ndarray:
     return np.concatenate([front, back[..., -1:, :]], axis=-2)
 
 
+#: Shapes sampled per cycle for the cycle averages of A and lambda (as controller.shape).
+SHAPE_SAMPLES_PER_CYCLE = 64
+
+
 def shape_measures(seg_pose: np.ndarray, seg_len: float, periods: float, t: np.ndarray,
                    win: Window) -> dict[str, float]:
-    """Cycle-averaged A (m), lambda (m), A/lambda of the simulated shape in the window."""
-    sel = (t >= win.t0) & (t < win.t1)
-    pts = chain_points(seg_pose[sel], seg_len)
+    """Cycle-averaged A (m), lambda (m), A/lambda of the simulated shape in the window
+    (at most SHAPE_SAMPLES_PER_CYCLE evenly spaced samples per cycle)."""
+    idx = np.flatnonzero((t >= win.t0) & (t < win.t1))
+    want = SHAPE_SAMPLES_PER_CYCLE * win.cycles
+    if idx.size > want:
+        idx = idx[np.round(np.linspace(0, idx.size - 1, want, endpoint=False)).astype(int)]
+    pts = chain_points(seg_pose[idx], seg_len)
     vals = np.array([shape_amplitude_wavelength(p, periods) for p in pts])
     return {"amplitude": float(vals[:, 0].mean()), "wavelength": float(vals[:, 1].mean()),
             "ratio": float((vals[:, 0] / vals[:, 1]).mean())}

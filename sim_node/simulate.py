@@ -31,8 +31,9 @@ from . import kernel
 from .effects import Effect, EffectSet, apply_effects
 from .model import DEFAULT_BODY_ELEMENTS, Body, RFTMedium, body_from_config, medium_from_preset
 
-#: Integration step (s): 10 per servo frame. Halving it changes eta by < 0.01 %, torque peaks by < 0.5 %.
-DEFAULT_DT = 0.002
+#: Integration step (s): 5 per servo frame. Against a 0.5 ms step: eta within 0.01 %, torque
+#: amplitudes within about 1 % (tests/sim_node/test_physics.py checks 2 %).
+DEFAULT_DT = 0.004
 PHYSICS = ("rft", "dem")
 
 

@@ -64,7 +64,7 @@ def register(sub) -> None:
     p.add_argument("--out", required=True, metavar="DIR", help="output directory (created)")
     p.add_argument("--no-bags", action="store_true", help="write summary.json only")
     p.add_argument("--dt", type=float, default=None, metavar="S",
-                   help="integration step in s, [1e-5, 0.02] (default 0.002)")
+                   help="integration step in s, [1e-5, 0.02] (default 0.004)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
 
