@@ -123,7 +123,11 @@ class SimNode(Node):
     # -- inputs ----------------------------------------------------------------------------
     def _add_command(self, positions: np.ndarray) -> None:
         with self._lock:
+            # a command acts from when it arrives: wall time in realtime mode (never before
+            # what is already integrated), the current sim time in fast mode
             t = self._t
+            if self.mode == "realtime":
+                t = max(t, time.monotonic() - self._wall0)
             self._cmd_t.append(t)
             self._cmd.append(np.asarray(positions, dtype=float))
             self._n_cmd += 1
