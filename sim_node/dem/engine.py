@@ -1,0 +1,357 @@
+"""The DEM system: particle state, rigid bodies, neighbour-list management, time stepping.
+
+Usage::
+
+    sys = DemSystem(positions, radii, params)          # container walls from params.container
+    sys.run(30_000)                                   # steps (progress bar with progress=True)
+    sys.save("bed.npz"); sys = DemSystem.load("bed.npz")
+
+Particles are kept in cell order; ``ids`` maps the current order to the ids given at creation
+(``positions_by_id()`` returns them in the original order).
+"""
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import asdict
+from pathlib import Path
+
+import numba
+import numpy as np
+
+from sandswim_core.errors import UserError
+
+from . import kernels as K
+from .params import DemParams
+
+log = logging.getLogger(__name__)
+
+#: Half-list stride (partners per particle) to start with; grown automatically if exceeded.
+INITIAL_MAX_NEIGHBOURS = 8
+#: Below this many particles the default is one thread.
+SERIAL_BELOW = 4000
+
+
+class BedFileError(UserError):
+    """A saved bed (.npz) is missing, damaged or of another format."""
+
+
+class Body:
+    """A rigid body touching the particles: a cuboid (robot segment, drag block) or a sphere.
+
+    Pose and velocities are in the container frame: ``centre`` (m), ``rot`` (3x3, columns =
+    body axes), ``velocity`` (m/s), ``omega`` (rad/s). A ``free`` body moves under the contact
+    force and gravity (translation only, e.g. the impact ball); otherwise it follows the
+    velocities set by the caller (prescribed motion, e.g. the robot chain or a drag test).
+    """
+
+    def __init__(self, shape: str, size, centre, rot=None, velocity=(0, 0, 0), omega=(0, 0, 0),
+                 free: bool = False, mass: float = 0.0, name: str = ""):
+        if shape not in ("box", "sphere"):
+            raise ValueError(f"body shape {shape!r}: must be 'box' or 'sphere'")
+        self.shape = shape
+        size = np.atleast_1d(np.asarray(size, float))
+        #: box: half extents (3,) m; sphere: (radius, 0, 0)
+        self.half = 0.5 * size if shape == "box" else np.array([size[0], 0.0, 0.0])
+        self.centre = np.asarray(centre, float).copy()
+        self.rot = np.eye(3) if rot is None else np.asarray(rot, float).copy()
+        self.velocity = np.asarray(velocity, float).copy()
+        self.omega = np.asarray(omega, float).copy()
+        self.free = bool(free)
+        self.mass = float(mass)
+        self.name = name
+        if self.free and self.mass <= 0:
+            raise ValueError("a free body needs a positive mass")
+
+    @property
+    def reach(self) -> float:
+        """Bounding-sphere radius (m) about the centre."""
+        return float(np.linalg.norm(self.half)) if self.shape == "box" else float(self.half[0])
+
+
+class DemSystem:
+    """Soft-sphere DEM of spheres in a box (floor + 4 side walls, open top) plus rigid bodies."""
+
+    def __init__(self, positions, radii, params: DemParams | None = None, velocities=None,
+                 bodies: list[Body] | None = None, walls: bool = True, threads: int | None = None,
+                 check_dt: bool = True):
+        self.params = params or DemParams()
+        if check_dt:
+            self.params.check_time_step()
+        x = np.ascontiguousarray(positions, float)
+        if x.ndim != 2 or x.shape[1] != 3:
+            raise ValueError("positions must be an (N, 3) array")
+        n = len(x)
+        # small systems run on one thread: the per-step cost of waking threads would dominate
+        self.threads = int(threads or (numba.config.NUMBA_NUM_THREADS if n >= SERIAL_BELOW else 1))
+        numba.set_num_threads(self.threads)
+        self.nchunks = self.threads
+        self.x = x.copy()
+        self.v = np.zeros((n, 3)) if velocities is None else np.ascontiguousarray(velocities, float).copy()
+        self.w = np.zeros((n, 3))
+        self.rad = np.ascontiguousarray(radii, float).copy()
+        p = self.params
+        mass = p.density * 4.0 / 3.0 * math.pi * self.rad ** 3
+        self.inv_m = 1.0 / mass
+        self.inv_i = 1.0 / (0.4 * mass * self.rad ** 2)
+        self.ids = np.arange(n, dtype=np.int64)
+        self.whist = np.zeros((n, 6, 3))
+        self.x_ref = self.x.copy()
+        self.nbr = np.zeros((n, INITIAL_MAX_NEIGHBOURS), np.int32)
+        self.nn = np.zeros(n, np.int32)
+        self.hist = np.zeros((n, INITIAL_MAX_NEIGHBOURS, 3))
+        self.fbuf = np.zeros((self.nchunks, n, 3))
+        self.tbuf = np.zeros((self.nchunks, n, 3))
+        self.max_disp2 = np.zeros(self.nchunks)
+        lx, ly = p.container
+        self.wall_lo = np.array([0.0, 0.0, 0.0])
+        self.wall_hi = np.array([lx, ly, 1e9])
+        self.wall_on = np.array([walls, walls, walls, walls, walls, False])
+        self.wall_force = np.zeros((self.nchunks, 6))
+        self.wall_force_sum = np.zeros(6)
+        self.time = 0.0
+        self.steps = 0
+        self.rebuilds = 0
+        self.bodies: list[Body] = []
+        self.set_bodies(bodies or [])
+        self.rebuild()
+
+    # ------------------------------------------------------------------ bodies
+    def set_bodies(self, bodies: list[Body]) -> None:
+        """(Re)create the body arrays the kernels use from the Body objects."""
+        self.bodies = list(bodies)
+        nb = len(self.bodies)
+        n = len(self.x)
+        self.bshape = np.array([K.SHAPE_BOX if b.shape == "box" else K.SHAPE_SPHERE
+                                for b in self.bodies], np.int64)
+        self.bhalf = np.array([b.half for b in self.bodies], float).reshape(nb, 3)
+        self.brot = np.array([b.rot for b in self.bodies], float).reshape(nb, 3, 3)
+        self.bcen = np.array([b.centre for b in self.bodies], float).reshape(nb, 3)
+        self.bvel = np.array([b.velocity for b in self.bodies], float).reshape(nb, 3)
+        self.bomega = np.array([b.omega for b in self.bodies], float).reshape(nb, 3)
+        self.bfree = np.array([b.free for b in self.bodies], np.bool_)
+        self.bmass = np.array([max(b.mass, 1e-30) for b in self.bodies], float)
+        self.breach = np.array([b.reach for b in self.bodies], float)
+        self.bdisp = np.zeros(nb)
+        self.bhist = np.zeros((n, max(nb, 1), 3))
+        self.bforce = np.zeros((nb, 6))
+        self.bforce_sum = np.zeros((nb, 6))
+        self.bforce_chunks = np.zeros((self.nchunks, max(nb, 1), 6))
+        self.cand = np.zeros((nb, 256), np.int64)
+        self.ncand = np.zeros(nb, np.int64)
+        self._build_candidates()
+        if hasattr(self, "reach"):
+            self._update_reach()
+
+    def set_body_state(self, index: int, centre=None, rot=None, velocity=None, omega=None) -> None:
+        """Set the pose/velocity of body ``index`` (prescribed motion from the multibody chain)."""
+        if centre is not None:
+            self.bcen[index] = centre
+        if rot is not None:
+            self.brot[index] = rot
+        if velocity is not None:
+            self.bvel[index] = velocity
+        if omega is not None:
+            self.bomega[index] = omega
+        # a jump in pose may bring new particles into reach
+        self._build_candidates()
+
+    def _build_candidates(self) -> None:
+        if len(self.bodies) == 0:
+            return
+        margin = self.params.skin
+        while not K.body_candidates(self.x, self.rad, self.bcen, self.breach, margin,
+                                    self.cand, self.ncand):
+            self.cand = np.zeros((len(self.bodies), 2 * self.cand.shape[1]), np.int64)
+        self.bdisp[:] = 0.0
+
+    # ------------------------------------------------------------------ neighbour list
+    def rebuild(self) -> None:
+        """Re-sort the particles in cell order and rebuild the half neighbour list (keeps history)."""
+        p = self.params
+        rmax = float(self.rad.max()) if len(self.rad) else p.diameter / 2
+        cell = 2.0 * rmax + p.skin
+        lo = self.x.min(axis=0) - 1e-9 if len(self.x) else np.zeros(3)
+        hi = self.x.max(axis=0) + 1e-9 if len(self.x) else np.ones(3)
+        dims = np.maximum(1, np.floor((hi - lo) / cell).astype(np.int64))
+        # cap the grid so that a few escaped particles cannot make it huge
+        while dims.prod() > 8 * max(len(self.x), 1) + 64:
+            cell *= 1.25
+            dims = np.maximum(1, np.floor((hi - lo) / cell).astype(np.int64))
+        order, cell_start = K.cell_sort(self.x, lo, cell, dims)
+        inv_order = np.empty_like(order)
+        inv_order[order] = np.arange(len(order))
+        old_nbr, old_nn, old_hist = self.nbr, self.nn, self.hist
+        for name in ("x", "v", "w", "rad", "inv_m", "inv_i", "ids", "whist", "bhist"):
+            setattr(self, name, np.ascontiguousarray(getattr(self, name)[order]))
+        stride = self.nbr.shape[1]
+        while True:
+            nbr = np.zeros((len(self.x), stride), np.int32)
+            nn = np.zeros(len(self.x), np.int32)
+            most = K.build_half_list(self.x, self.rad, lo, cell, dims, cell_start, p.skin, nbr, nn)
+            if most <= stride:
+                break
+            stride = int(most + 4)
+        hist = np.zeros((len(self.x), stride, 3))
+        K.transfer_history(order, inv_order, nbr, nn, hist, old_nbr, old_nn, old_hist)
+        self.nbr, self.nn, self.hist = nbr, nn, hist
+        self._update_reach()
+        self.x_ref = self.x.copy()
+        self.rebuilds += 1
+        self._build_candidates()
+
+    def _update_reach(self) -> None:
+        """Highest particle index each chunk's force buffer can touch (its own range, its
+        partners, and every particle for chunk 0, which also receives the body forces)."""
+        n = len(self.x)
+        self.reach = np.full(self.nchunks, n - 1, np.int64)
+        if len(self.bodies) > 0 or n == 0:
+            return
+        for c in range(self.nchunks):
+            lo, hi = c * n // self.nchunks, (c + 1) * n // self.nchunks
+            if hi > lo:
+                self.reach[c] = max(hi - 1, int(np.max(self.nbr[lo:hi][self._mask(lo, hi)], initial=-1)))
+
+    def _mask(self, lo: int, hi: int) -> np.ndarray:
+        return np.arange(self.nbr.shape[1])[None, :] < self.nn[lo:hi, None]
+
+    # ------------------------------------------------------------------ stepping
+    def run(self, steps: int, progress: bool = False, trace: np.ndarray | None = None,
+            desc: str = "DEM") -> None:
+        """Advance ``steps`` time steps of ``params.dt``.
+
+        ``trace``: optional array (steps, n_bodies, 6) that receives each step's body forces
+        and torques (N, N m). ``progress``: show a tqdm bar.
+        """
+        p = self.params
+        bar = None
+        if progress:
+            from tqdm import tqdm
+            bar = tqdm(total=steps, desc=desc, unit="step", smoothing=0.1)
+        done = 0
+        empty_trace = np.zeros((0, max(len(self.bodies), 1), 6))
+        while done < steps:
+            chunk = steps - done
+            if bar is not None:
+                chunk = min(chunk, 500)
+            tr = empty_trace if trace is None else trace[done:]
+            n_done, reason = K.advance(
+                chunk, self.x, self.v, self.w, self.rad, self.inv_m, self.inv_i, self.x_ref,
+                self.nbr, self.nn, self.hist, self.fbuf, self.tbuf, self.whist,
+                self.wall_lo, self.wall_hi, self.wall_on, self.wall_force, self.wall_force_sum,
+                self.bshape, self.bhalf, self.brot, self.bcen, self.bvel, self.bomega,
+                self.bfree, self.bmass, self.breach, self.bdisp,
+                self.cand, self.ncand, self.bhist, self.bforce_chunks, self.bforce,
+                self.bforce_sum, tr, p.gravity, p.k, p.G_n, p.kt, p.G_t, p.mu_pp, p.mu_pb,
+                p.mu_pw, p.dt, p.skin, self.nchunks, self.max_disp2, self.reach)
+            done += n_done
+            self.steps += n_done
+            self.time += n_done * p.dt
+            if bar is not None:
+                bar.update(n_done)
+            if reason == 1:
+                self.rebuild()
+            elif reason == 2:
+                self._build_candidates()
+            if not np.isfinite(self.x[:8]).all():
+                raise FloatingPointError("DEM state became non-finite (time step too long?)")
+        if bar is not None:
+            bar.close()
+        if not np.isfinite(self.x).all():
+            raise FloatingPointError("DEM state became non-finite (time step too long?)")
+
+    # ------------------------------------------------------------------ diagnostics
+    @property
+    def n(self) -> int:
+        return len(self.x)
+
+    @property
+    def mass(self) -> np.ndarray:
+        return 1.0 / self.inv_m
+
+    def kinetic_energy(self) -> float:
+        """Translational + rotational kinetic energy (J)."""
+        return float(0.5 * (self.mass * (self.v ** 2).sum(1)).sum()
+                     + 0.5 * ((1.0 / self.inv_i) * (self.w ** 2).sum(1)).sum())
+
+    def positions_by_id(self) -> np.ndarray:
+        """Positions (N, 3) in the order the particles were given at creation."""
+        out = np.empty_like(self.x)
+        out[self.ids] = self.x
+        return out
+
+    def surface_height(self, quantile: float = 0.99) -> float:
+        """Height (m) of the bed surface: top of the ``quantile`` highest sphere."""
+        return float(np.quantile(self.x[:, 2] + self.rad, quantile))
+
+    # ------------------------------------------------------------------ persistence
+    def save(self, path: str | Path, **extra) -> None:
+        """Save the full state (particles, history, bodies, parameters) to a .npz file."""
+        b = self.bodies
+        np.savez_compressed(
+            path, format="sandswim-dem-1", x=self.x, v=self.v, w=self.w, rad=self.rad,
+            ids=self.ids, whist=self.whist, time=self.time, steps=self.steps,
+            nbr=self.nbr, nn=self.nn, hist=self.hist, bhist=self.bhist,
+            params=np.array(repr(asdict(self.params))), wall_on=self.wall_on,
+            n_bodies=len(b), bshape=self.bshape, bhalf=self.bhalf, brot=self.brot,
+            bcen=self.bcen, bvel=self.bvel, bomega=self.bomega, bfree=self.bfree,
+            bmass=self.bmass, bnames=np.array([bb.name for bb in b] or [""]),
+            **{f"extra_{k}": np.asarray(v) for k, v in extra.items()})
+
+    @classmethod
+    def load(cls, path: str | Path, params: DemParams | None = None, bodies=None,
+             threads: int | None = None) -> "DemSystem":
+        """Reload a state saved with :meth:`save`, contact history included."""
+        path = Path(path)
+        if not path.is_file():
+            raise BedFileError(f"bed file {path} does not exist")
+        try:
+            d = np.load(path, allow_pickle=False)
+            if str(d["format"]) != "sandswim-dem-1":
+                raise BedFileError(f"{path}: not a sandswim DEM bed (format {d['format']})")
+            if params is None:
+                import ast
+                raw = ast.literal_eval(str(d["params"]))
+                raw["size_ratios"] = tuple(raw["size_ratios"])
+                raw["container"] = tuple(raw["container"])
+                params = DemParams(**raw)
+            x, v, w, rad, ids = d["x"], d["v"], d["w"], d["rad"], d["ids"]
+            wall_on = d["wall_on"]
+            nb = int(d["n_bodies"])
+            saved_bodies = []
+            names = d["bnames"]
+            for i in range(nb):
+                shape = "box" if int(d["bshape"][i]) == K.SHAPE_BOX else "sphere"
+                size = 2 * d["bhalf"][i] if shape == "box" else [d["bhalf"][i][0]]
+                saved_bodies.append(Body(shape, size, d["bcen"][i], d["brot"][i], d["bvel"][i],
+                                         d["bomega"][i], bool(d["bfree"][i]),
+                                         float(d["bmass"][i]) if d["bfree"][i] else 0.0,
+                                         str(names[i])))
+            whist = d["whist"]
+            saved_lists = (d["nbr"], d["nn"], d["hist"], d["bhist"]) if "nbr" in d.files else None
+            t, steps = float(d["time"]), int(d["steps"])
+            extra = {k[6:]: d[k] for k in d.files if k.startswith("extra_")}
+        except BedFileError:
+            raise
+        except Exception as exc:  # zipfile/KeyError/ValueError: a damaged or foreign file
+            raise BedFileError(f"{path}: cannot read DEM bed ({type(exc).__name__}: {exc})") from None
+        sys_ = cls(x, rad, params, velocities=v, bodies=saved_bodies if bodies is None else bodies,
+                   threads=threads)
+        sys_.wall_on[:] = wall_on
+        # restore per-particle state in the new (re-sorted) order
+        order_ids = sys_.ids  # after the constructor's rebuild: ids index the given arrays
+        sys_.w = np.ascontiguousarray(w[order_ids])
+        sys_.whist = np.ascontiguousarray(whist[order_ids])
+        if saved_lists is not None:  # contact history: exact resume
+            s_nbr, s_nn, s_hist, s_bhist = saved_lists
+            inv = np.empty_like(order_ids)
+            inv[order_ids] = np.arange(len(order_ids))
+            K.transfer_history(order_ids, inv, sys_.nbr, sys_.nn, sys_.hist,
+                               s_nbr.astype(np.int32), s_nn.astype(np.int32), s_hist)
+            if s_bhist.shape[1] == sys_.bhist.shape[1]:
+                sys_.bhist = np.ascontiguousarray(s_bhist[order_ids])
+        sys_.ids = np.ascontiguousarray(ids[order_ids])
+        sys_.time, sys_.steps = t, steps
+        sys_.extra = extra
+        return sys_

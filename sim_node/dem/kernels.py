@@ -1,0 +1,662 @@
+"""Numba kernels of the DEM engine (no Python objects; called by :mod:`sim_node.dem.engine`).
+
+Layout: particle arrays are C-contiguous ``(N, 3)`` float64 in *cell order* (re-sorted at each
+neighbour-list rebuild, so that neighbours sit close in memory). The neighbour list is a *half*
+list with fixed stride: ``nbr[i, s]`` (s < ``nn[i]``) are the partners ``j > i`` within
+``r_i + r_j + skin``; ``hist[i, s]`` is the tangential spring of that pair (the contact history).
+
+Race-free parallel force loop: the particles are split into ``nchunks`` contiguous chunks (one
+per thread); chunk ``c`` adds both sides of its pairs into its own buffer ``fbuf[c]``; the
+integrator sums the buffers (and clears them) in the same pass that moves the particles.
+
+Sign conventions: for a pair, ``n = (x_i - x_j)/|x_i - x_j|`` points from j to i; ``v_n =
+(v_i - v_j).n`` is the separation rate (negative while approaching), so the contract's law
+``F_n = k*delta^1.5 - G_n*v_n*delta^0.5`` pushes i along +n.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit, prange
+
+# Body shapes (moving rigid bodies that touch particles: robot segments, impact ball, drag block)
+SHAPE_BOX = 0
+SHAPE_SPHERE = 1
+
+
+@njit(cache=True, fastmath=True, inline="always")
+def _tangential(hx, hy, hz, vtx, vty, vtz, nx, ny, nz, sd, fn, kt, gt, mu, dt):
+    """Update one tangential spring and return (ftx, fty, ftz, hx, hy, hz).
+
+    The spring ``h`` is rotated into the current tangent plane, advanced by ``v_t*dt`` and, when
+    the force would exceed Coulomb's ``mu*F_n``, shortened so that it gives exactly the limit
+    (sliding).
+    """
+    hn = hx * nx + hy * ny + hz * nz
+    hx = hx - hn * nx + vtx * dt
+    hy = hy - hn * ny + vty * dt
+    hz = hz - hn * nz + vtz * dt
+    ktd = kt * sd
+    gtd = gt * sd
+    ftx = -ktd * hx - gtd * vtx
+    fty = -ktd * hy - gtd * vty
+    ftz = -ktd * hz - gtd * vtz
+    ft2 = ftx * ftx + fty * fty + ftz * ftz
+    fmax = mu * fn
+    if ft2 > fmax * fmax:
+        if ft2 > 0.0:
+            scale = fmax / math.sqrt(ft2)
+        else:
+            scale = 0.0
+        ftx *= scale
+        fty *= scale
+        ftz *= scale
+        if ktd > 0.0:
+            inv = 1.0 / ktd
+            hx = -(ftx + gtd * vtx) * inv
+            hy = -(fty + gtd * vty) * inv
+            hz = -(ftz + gtd * vtz) * inv
+    return ftx, fty, ftz, hx, hy, hz
+
+
+@njit(cache=True, fastmath=True, parallel=True)
+def pair_forces(x, v, w, rad, nbr, nn, hist, fbuf, tbuf, k, gn, kt, gt, mu, dt, nchunks):
+    """Particle-particle contact forces and torques into the per-chunk buffers."""
+    n = x.shape[0]
+    for c in prange(nchunks):
+        lo = c * n // nchunks
+        hi = (c + 1) * n // nchunks
+        f = fbuf[c]
+        t = tbuf[c]
+        for i in range(lo, hi):
+            xi = x[i, 0]
+            yi = x[i, 1]
+            zi = x[i, 2]
+            ri = rad[i]
+            fxi = 0.0
+            fyi = 0.0
+            fzi = 0.0
+            txi = 0.0
+            tyi = 0.0
+            tzi = 0.0
+            for s in range(nn[i]):
+                j = nbr[i, s]
+                dx = xi - x[j, 0]
+                dy = yi - x[j, 1]
+                dz = zi - x[j, 2]
+                r2 = dx * dx + dy * dy + dz * dz
+                rj = rad[j]
+                rs = ri + rj
+                if r2 >= rs * rs:
+                    if hist[i, s, 0] != 0.0 or hist[i, s, 1] != 0.0 or hist[i, s, 2] != 0.0:
+                        hist[i, s, 0] = 0.0
+                        hist[i, s, 1] = 0.0
+                        hist[i, s, 2] = 0.0
+                    continue
+                r = math.sqrt(r2)
+                invr = 1.0 / r
+                nx = dx * invr
+                ny = dy * invr
+                nz = dz * invr
+                delta = rs - r
+                sd = math.sqrt(delta)
+                vrx = v[i, 0] - v[j, 0]
+                vry = v[i, 1] - v[j, 1]
+                vrz = v[i, 2] - v[j, 2]
+                vn = vrx * nx + vry * ny + vrz * nz
+                fn = sd * (k * delta - gn * vn)
+                if fn < 0.0:
+                    fn = 0.0
+                # contact point in the middle of the overlap: lever arms a_i = r_i - delta/2,
+                # a_j = r_j - delta/2 (a_i + a_j = |x_i - x_j|: angular momentum is conserved);
+                # contact-point velocity v_c = v_r - (a_i w_i + a_j w_j) x n
+                ai = ri - 0.5 * delta
+                aj = rj - 0.5 * delta
+                wsx = ai * w[i, 0] + aj * w[j, 0]
+                wsy = ai * w[i, 1] + aj * w[j, 1]
+                wsz = ai * w[i, 2] + aj * w[j, 2]
+                vtx = vrx - (wsy * nz - wsz * ny) - vn * nx
+                vty = vry - (wsz * nx - wsx * nz) - vn * ny
+                vtz = vrz - (wsx * ny - wsy * nx) - vn * nz
+                ftx, fty, ftz, hx, hy, hz = _tangential(
+                    hist[i, s, 0], hist[i, s, 1], hist[i, s, 2], vtx, vty, vtz,
+                    nx, ny, nz, sd, fn, kt, gt, mu, dt)
+                hist[i, s, 0] = hx
+                hist[i, s, 1] = hy
+                hist[i, s, 2] = hz
+                fx = fn * nx + ftx
+                fy = fn * ny + fty
+                fz = fn * nz + ftz
+                fxi += fx
+                fyi += fy
+                fzi += fz
+                f[j, 0] -= fx
+                f[j, 1] -= fy
+                f[j, 2] -= fz
+                # torques: contact point at -a_i n from i and +a_j n from j
+                cx = ny * ftz - nz * fty
+                cy = nz * ftx - nx * ftz
+                cz = nx * fty - ny * ftx
+                txi -= ai * cx
+                tyi -= ai * cy
+                tzi -= ai * cz
+                t[j, 0] -= aj * cx
+                t[j, 1] -= aj * cy
+                t[j, 2] -= aj * cz
+            f[i, 0] += fxi
+            f[i, 1] += fyi
+            f[i, 2] += fzi
+            t[i, 0] += txi
+            t[i, 1] += tyi
+            t[i, 2] += tzi
+
+
+@njit(cache=True, fastmath=True, inline="always")
+def _wall_contact(i, wall, nx, ny, nz, delta, v, w, rad, whist, k, gn, kt, gt, mu, dt):
+    """Force and torque of one flat wall (normal n into the box) on particle i.
+
+    The contact point is on the wall plane: lever arm r_i - delta."""
+    ri = rad[i] - delta
+    sd = math.sqrt(delta)
+    vrx = v[i, 0]
+    vry = v[i, 1]
+    vrz = v[i, 2]
+    vn = vrx * nx + vry * ny + vrz * nz
+    fn = sd * (k * delta - gn * vn)
+    if fn < 0.0:
+        fn = 0.0
+    wsx = ri * w[i, 0]
+    wsy = ri * w[i, 1]
+    wsz = ri * w[i, 2]
+    vtx = vrx - (wsy * nz - wsz * ny) - vn * nx
+    vty = vry - (wsz * nx - wsx * nz) - vn * ny
+    vtz = vrz - (wsx * ny - wsy * nx) - vn * nz
+    ftx, fty, ftz, hx, hy, hz = _tangential(
+        whist[i, wall, 0], whist[i, wall, 1], whist[i, wall, 2], vtx, vty, vtz,
+        nx, ny, nz, sd, fn, kt, gt, mu, dt)
+    whist[i, wall, 0] = hx
+    whist[i, wall, 1] = hy
+    whist[i, wall, 2] = hz
+    cx = ny * ftz - nz * fty
+    cy = nz * ftx - nx * ftz
+    cz = nx * fty - ny * ftx
+    return (fn * nx + ftx, fn * ny + fty, fn * nz + ftz, -ri * cx, -ri * cy, -ri * cz)
+
+
+@njit(cache=True, fastmath=True, parallel=True)
+def integrate(x, v, w, rad, inv_m, inv_i, x_ref, fbuf, tbuf, whist, wall_lo, wall_hi, wall_on,
+              wall_force, g, k, gn, kt, gt, mu_w, dt, skin, nchunks, max_disp2, reach):
+    """Sum the force buffers, add walls and gravity, advance one step (symplectic Euler).
+
+    ``max_disp2[c]`` gets chunk c's largest squared displacement since the last rebuild;
+    ``wall_force[c, wall]`` the normal force (N) chunk c's particles put on each wall.
+    Walls: 0 x-, 1 x+, 2 y-, 3 y+, 4 z- (floor), 5 z+ (lid); ``wall_on`` switches them.
+    """
+    n = x.shape[0]
+    nb = fbuf.shape[0]
+    for c in prange(nchunks):
+        lo = c * n // nchunks
+        hi = (c + 1) * n // nchunks
+        dmax = 0.0
+        for wl in range(6):
+            wall_force[c, wl] = 0.0
+        for i in range(lo, hi):
+            fx = 0.0
+            fy = 0.0
+            fz = 0.0
+            tx = 0.0
+            ty = 0.0
+            tz = 0.0
+            for b in range(nb):
+                # buffer b holds forces only on particles lo_b .. reach[b] (half list in
+                # cell order: partners follow within about one cell layer)
+                if i < b * n // nb or i > reach[b]:
+                    continue
+                fx += fbuf[b, i, 0]
+                fy += fbuf[b, i, 1]
+                fz += fbuf[b, i, 2]
+                tx += tbuf[b, i, 0]
+                ty += tbuf[b, i, 1]
+                tz += tbuf[b, i, 2]
+                fbuf[b, i, 0] = 0.0
+                fbuf[b, i, 1] = 0.0
+                fbuf[b, i, 2] = 0.0
+                tbuf[b, i, 0] = 0.0
+                tbuf[b, i, 1] = 0.0
+                tbuf[b, i, 2] = 0.0
+            ri = rad[i]
+            # walls: only particles within a skin of a wall do the full check (which also
+            # clears the history of walls they left; they cannot cross the band in one step)
+            band = ri + skin
+            if (x[i, 0] - wall_lo[0] < band or wall_hi[0] - x[i, 0] < band
+                    or x[i, 1] - wall_lo[1] < band or wall_hi[1] - x[i, 1] < band
+                    or x[i, 2] - wall_lo[2] < band or wall_hi[2] - x[i, 2] < band):
+                for ax in range(3):
+                    for side in range(2):
+                        wl = 2 * ax + side
+                        if side == 0:
+                            delta = ri - (x[i, ax] - wall_lo[ax])
+                        else:
+                            delta = ri - (wall_hi[ax] - x[i, ax])
+                        if wall_on[wl] and delta > 0.0:
+                            nx = 0.0
+                            ny = 0.0
+                            nz = 0.0
+                            sgn = 1.0 if side == 0 else -1.0
+                            if ax == 0:
+                                nx = sgn
+                            elif ax == 1:
+                                ny = sgn
+                            else:
+                                nz = sgn
+                            wfx, wfy, wfz, wtx, wty, wtz = _wall_contact(
+                                i, wl, nx, ny, nz, delta, v, w, rad, whist, k, gn, kt, gt, mu_w, dt)
+                            fx += wfx
+                            fy += wfy
+                            fz += wfz
+                            tx += wtx
+                            ty += wty
+                            tz += wtz
+                            wall_force[c, wl] += wfx * nx + wfy * ny + wfz * nz
+                        else:
+                            whist[i, wl, 0] = 0.0
+                            whist[i, wl, 1] = 0.0
+                            whist[i, wl, 2] = 0.0
+            im = inv_m[i]
+            ii = inv_i[i]
+            v[i, 0] += fx * im * dt
+            v[i, 1] += fy * im * dt
+            v[i, 2] += (fz * im - g) * dt
+            w[i, 0] += tx * ii * dt
+            w[i, 1] += ty * ii * dt
+            w[i, 2] += tz * ii * dt
+            x[i, 0] += v[i, 0] * dt
+            x[i, 1] += v[i, 1] * dt
+            x[i, 2] += v[i, 2] * dt
+            ddx = x[i, 0] - x_ref[i, 0]
+            ddy = x[i, 1] - x_ref[i, 1]
+            ddz = x[i, 2] - x_ref[i, 2]
+            d2 = ddx * ddx + ddy * ddy + ddz * ddz
+            if d2 > dmax:
+                dmax = d2
+        max_disp2[c] = dmax
+
+
+# --------------------------------------------------------------------------------------------
+# Rigid bodies (cuboids and spheres) against particles
+# --------------------------------------------------------------------------------------------
+@njit(cache=True, fastmath=True, inline="always")
+def _body_closest(shape, half, rot, cen, px, py, pz):
+    """Closest surface point of body to point p, outward normal and signed distance.
+
+    Returns (qx, qy, qz, nx, ny, nz, dist): ``dist`` < 0 when p is inside the body.
+    """
+    dx = px - cen[0]
+    dy = py - cen[1]
+    dz = pz - cen[2]
+    if shape == SHAPE_SPHERE:
+        d = math.sqrt(dx * dx + dy * dy + dz * dz)
+        if d > 0.0:
+            nx = dx / d
+            ny = dy / d
+            nz = dz / d
+        else:
+            nx = 0.0
+            ny = 0.0
+            nz = 1.0
+        rb = half[0]
+        return cen[0] + rb * nx, cen[1] + rb * ny, cen[2] + rb * nz, nx, ny, nz, d - rb
+    # box: local coordinates l = R^T d (columns of rot are the body axes)
+    lx = rot[0, 0] * dx + rot[1, 0] * dy + rot[2, 0] * dz
+    ly = rot[0, 1] * dx + rot[1, 1] * dy + rot[2, 1] * dz
+    lz = rot[0, 2] * dx + rot[1, 2] * dy + rot[2, 2] * dz
+    qx = min(max(lx, -half[0]), half[0])
+    qy = min(max(ly, -half[1]), half[1])
+    qz = min(max(lz, -half[2]), half[2])
+    ex = lx - qx
+    ey = ly - qy
+    ez = lz - qz
+    d2 = ex * ex + ey * ey + ez * ez
+    if d2 > 0.0:
+        d = math.sqrt(d2)
+        mx = ex / d
+        my = ey / d
+        mz = ez / d
+    else:
+        # inside: push out through the nearest face
+        px_ = half[0] - abs(lx)
+        py_ = half[1] - abs(ly)
+        pz_ = half[2] - abs(lz)
+        mx = 0.0
+        my = 0.0
+        mz = 0.0
+        if px_ <= py_ and px_ <= pz_:
+            mx = 1.0 if lx >= 0 else -1.0
+            qx = mx * half[0]
+            d = -px_
+        elif py_ <= pz_:
+            my = 1.0 if ly >= 0 else -1.0
+            qy = my * half[1]
+            d = -py_
+        else:
+            mz = 1.0 if lz >= 0 else -1.0
+            qz = mz * half[2]
+            d = -pz_
+    nx = rot[0, 0] * mx + rot[0, 1] * my + rot[0, 2] * mz
+    ny = rot[1, 0] * mx + rot[1, 1] * my + rot[1, 2] * mz
+    nz = rot[2, 0] * mx + rot[2, 1] * my + rot[2, 2] * mz
+    wx = cen[0] + rot[0, 0] * qx + rot[0, 1] * qy + rot[0, 2] * qz
+    wy = cen[1] + rot[1, 0] * qx + rot[1, 1] * qy + rot[1, 2] * qz
+    wz = cen[2] + rot[2, 0] * qx + rot[2, 1] * qy + rot[2, 2] * qz
+    return wx, wy, wz, nx, ny, nz, d
+
+
+@njit(cache=True, fastmath=True, parallel=True)
+def body_forces(x, v, w, rad, fbuf, tbuf, bshape, bhalf, brot, bcen, bvel, bomega,
+                cand, ncand, bhist, bforce_chunks, k, gn, kt, gt, mu, dt, nchunks):
+    """Contacts between particles and rigid bodies.
+
+    ``cand[b, :ncand[b]]`` are the particles near body b (each at most once per body);
+    ``bhist[i, b]`` the tangential spring of particle i on body b. The force on particle i goes
+    into ``fbuf[0]``; ``bforce_chunks[c, b]`` gets (F_x, F_y, F_z, T_x, T_y, T_z) on body b from
+    chunk c's contacts (torque about the body centre). Bodies are processed one after another so
+    that a particle touching two bodies is never written by two threads at once.
+    """
+    nbody = bshape.shape[0]
+    f = fbuf[0]
+    t = tbuf[0]
+    for b in range(nbody):
+        m = ncand[b]
+        for c in prange(nchunks):
+            for q in range(6):
+                bforce_chunks[c, b, q] = 0.0
+            lo = c * m // nchunks
+            hi = (c + 1) * m // nchunks
+            for a in range(lo, hi):
+                i = cand[b, a]
+                ri = rad[i]
+                qx, qy, qz, nx, ny, nz, d = _body_closest(
+                    bshape[b], bhalf[b], brot[b], bcen[b], x[i, 0], x[i, 1], x[i, 2])
+                delta = ri - d
+                if delta <= 0.0:
+                    if bhist[i, b, 0] != 0.0 or bhist[i, b, 1] != 0.0 or bhist[i, b, 2] != 0.0:
+                        bhist[i, b, 0] = 0.0
+                        bhist[i, b, 1] = 0.0
+                        bhist[i, b, 2] = 0.0
+                    continue
+                # body surface velocity at the contact point
+                arx = qx - bcen[b, 0]
+                ary = qy - bcen[b, 1]
+                arz = qz - bcen[b, 2]
+                ubx = bvel[b, 0] + bomega[b, 1] * arz - bomega[b, 2] * ary
+                uby = bvel[b, 1] + bomega[b, 2] * arx - bomega[b, 0] * arz
+                ubz = bvel[b, 2] + bomega[b, 0] * ary - bomega[b, 1] * arx
+                vrx = v[i, 0] - ubx
+                vry = v[i, 1] - uby
+                vrz = v[i, 2] - ubz
+                vn = vrx * nx + vry * ny + vrz * nz
+                sd = math.sqrt(delta)
+                fn = sd * (k * delta - gn * vn)
+                if fn < 0.0:
+                    fn = 0.0
+                # contact point q on the body surface: lever arm of the particle = d = r_i - delta
+                ai = ri - delta
+                wsx = ai * w[i, 0]
+                wsy = ai * w[i, 1]
+                wsz = ai * w[i, 2]
+                vtx = vrx - (wsy * nz - wsz * ny) - vn * nx
+                vty = vry - (wsz * nx - wsx * nz) - vn * ny
+                vtz = vrz - (wsx * ny - wsy * nx) - vn * nz
+                ftx, fty, ftz, hx, hy, hz = _tangential(
+                    bhist[i, b, 0], bhist[i, b, 1], bhist[i, b, 2], vtx, vty, vtz,
+                    nx, ny, nz, sd, fn, kt, gt, mu, dt)
+                bhist[i, b, 0] = hx
+                bhist[i, b, 1] = hy
+                bhist[i, b, 2] = hz
+                fx = fn * nx + ftx
+                fy = fn * ny + fty
+                fz = fn * nz + ftz
+                f[i, 0] += fx
+                f[i, 1] += fy
+                f[i, 2] += fz
+                cx = ny * ftz - nz * fty
+                cy = nz * ftx - nx * ftz
+                cz = nx * fty - ny * ftx
+                t[i, 0] -= ai * cx
+                t[i, 1] -= ai * cy
+                t[i, 2] -= ai * cz
+                # reaction on the body at the contact point q
+                bforce_chunks[c, b, 0] -= fx
+                bforce_chunks[c, b, 1] -= fy
+                bforce_chunks[c, b, 2] -= fz
+                bforce_chunks[c, b, 3] -= ary * fz - arz * fy
+                bforce_chunks[c, b, 4] -= arz * fx - arx * fz
+                bforce_chunks[c, b, 5] -= arx * fy - ary * fx
+
+
+@njit(cache=True)
+def body_candidates(x, rad, bcen, breach, margin, cand, ncand):
+    """List the particles within ``breach[b] + r_i + margin`` of each body centre.
+
+    Returns False if a list overflowed ``cand.shape[1]`` (the caller grows it and retries).
+    """
+    n = x.shape[0]
+    ok = True
+    for b in range(bcen.shape[0]):
+        m = 0
+        for i in range(n):
+            dx = x[i, 0] - bcen[b, 0]
+            dy = x[i, 1] - bcen[b, 1]
+            dz = x[i, 2] - bcen[b, 2]
+            reach = breach[b] + rad[i] + margin
+            if dx * dx + dy * dy + dz * dz < reach * reach:
+                if m < cand.shape[1]:
+                    cand[b, m] = i
+                m += 1
+        if m > cand.shape[1]:
+            ok = False
+            m = cand.shape[1]
+        ncand[b] = m
+    return ok
+
+
+# --------------------------------------------------------------------------------------------
+# Neighbour list: cell grid, re-sort in cell order, half list, history transfer
+# --------------------------------------------------------------------------------------------
+@njit(cache=True)
+def cell_sort(x, origin, cell, dims):
+    """Counting sort of the particles by cell index (x fastest, then y, then z).
+
+    Returns (order, cell_start): ``order[new] = old`` and particles of cell c (in the new
+    order) are ``cell_start[c] .. cell_start[c+1]-1``.
+    """
+    n = x.shape[0]
+    ncell = dims[0] * dims[1] * dims[2]
+    key = np.empty(n, np.int64)
+    count = np.zeros(ncell + 1, np.int64)
+    for i in range(n):
+        cx = min(max(int((x[i, 0] - origin[0]) / cell), 0), dims[0] - 1)
+        cy = min(max(int((x[i, 1] - origin[1]) / cell), 0), dims[1] - 1)
+        cz = min(max(int((x[i, 2] - origin[2]) / cell), 0), dims[2] - 1)
+        c = (cz * dims[1] + cy) * dims[0] + cx
+        key[i] = c
+        count[c + 1] += 1
+    for c in range(ncell):
+        count[c + 1] += count[c]
+    cell_start = count.copy()
+    fill = count[:-1].copy()
+    order = np.empty(n, np.int64)
+    for i in range(n):
+        c = key[i]
+        order[fill[c]] = i
+        fill[c] += 1
+    return order, cell_start
+
+
+@njit(cache=True, parallel=True)
+def build_half_list(x, rad, origin, cell, dims, cell_start, skin, nbr, nn):
+    """Half neighbour list of sorted particles: partners j > i with |x_i - x_j| < r_i + r_j + skin.
+
+    Returns the largest partner count seen (the caller grows ``nbr`` if it exceeds the stride).
+    """
+    n = x.shape[0]
+    maxn = nbr.shape[1]
+    counts = np.zeros(n, np.int64)
+    for i in prange(n):
+        cx = min(max(int((x[i, 0] - origin[0]) / cell), 0), dims[0] - 1)
+        cy = min(max(int((x[i, 1] - origin[1]) / cell), 0), dims[1] - 1)
+        cz = min(max(int((x[i, 2] - origin[2]) / cell), 0), dims[2] - 1)
+        m = 0
+        for ddz in range(-1, 2):
+            zz = cz + ddz
+            if zz < 0 or zz >= dims[2]:
+                continue
+            for ddy in range(-1, 2):
+                yy = cy + ddy
+                if yy < 0 or yy >= dims[1]:
+                    continue
+                for ddx in range(-1, 2):
+                    xx = cx + ddx
+                    if xx < 0 or xx >= dims[0]:
+                        continue
+                    c = (zz * dims[1] + yy) * dims[0] + xx
+                    for j in range(cell_start[c], cell_start[c + 1]):
+                        if j <= i:
+                            continue
+                        dx = x[i, 0] - x[j, 0]
+                        dy = x[i, 1] - x[j, 1]
+                        dz = x[i, 2] - x[j, 2]
+                        cut = rad[i] + rad[j] + skin
+                        if dx * dx + dy * dy + dz * dz < cut * cut:
+                            if m < maxn:
+                                nbr[i, m] = j
+                            m += 1
+        counts[i] = m
+        nn[i] = min(m, maxn)
+    return counts.max() if n > 0 else 0
+
+
+@njit(cache=True, parallel=True)
+def transfer_history(order, inv_order, nbr, nn, hist, old_nbr, old_nn, old_hist):
+    """Carry each pair's tangential spring from the old list to the new one.
+
+    ``order[new] = old`` and ``inv_order[old] = new``. A pair (i, j) owned by i in the new list
+    was owned by i or by j in the old one; in the second case the spring changes sign.
+    """
+    n = nn.shape[0]
+    for i in prange(n):
+        oi = order[i]
+        for s in range(nn[i]):
+            j = nbr[i, s]
+            oj = order[j]
+            hist[i, s, 0] = 0.0
+            hist[i, s, 1] = 0.0
+            hist[i, s, 2] = 0.0
+            found = False
+            for so in range(old_nn[oi]):
+                if old_nbr[oi, so] == oj:
+                    hist[i, s, 0] = old_hist[oi, so, 0]
+                    hist[i, s, 1] = old_hist[oi, so, 1]
+                    hist[i, s, 2] = old_hist[oi, so, 2]
+                    found = True
+                    break
+            if not found:
+                for so in range(old_nn[oj]):
+                    if old_nbr[oj, so] == oi:
+                        hist[i, s, 0] = -old_hist[oj, so, 0]
+                        hist[i, s, 1] = -old_hist[oj, so, 1]
+                        hist[i, s, 2] = -old_hist[oj, so, 2]
+                        break
+
+
+# --------------------------------------------------------------------------------------------
+# The time loop
+# --------------------------------------------------------------------------------------------
+@njit(cache=True, fastmath=True, inline="always")
+def _rotate_body(rot, wx, wy, wz, dt):
+    """rot <- exp([w] dt) rot (Rodrigues), for a body turning at w (rad/s)."""
+    ang = math.sqrt(wx * wx + wy * wy + wz * wz) * dt
+    if ang <= 0.0:
+        return
+    ux = wx * dt / ang
+    uy = wy * dt / ang
+    uz = wz * dt / ang
+    s = math.sin(ang)
+    c1 = 1.0 - math.cos(ang)
+    r00 = 1.0 - c1 * (uy * uy + uz * uz)
+    r01 = -s * uz + c1 * ux * uy
+    r02 = s * uy + c1 * ux * uz
+    r10 = s * uz + c1 * ux * uy
+    r11 = 1.0 - c1 * (ux * ux + uz * uz)
+    r12 = -s * ux + c1 * uy * uz
+    r20 = -s * uy + c1 * ux * uz
+    r21 = s * ux + c1 * uy * uz
+    r22 = 1.0 - c1 * (ux * ux + uy * uy)
+    for col in range(3):
+        a = rot[0, col]
+        b = rot[1, col]
+        cc = rot[2, col]
+        rot[0, col] = r00 * a + r01 * b + r02 * cc
+        rot[1, col] = r10 * a + r11 * b + r12 * cc
+        rot[2, col] = r20 * a + r21 * b + r22 * cc
+
+
+@njit(cache=True, fastmath=True)
+def advance(nsteps, x, v, w, rad, inv_m, inv_i, x_ref, nbr, nn, hist, fbuf, tbuf, whist,
+            wall_lo, wall_hi, wall_on, wall_force, wall_force_sum,
+            bshape, bhalf, brot, bcen, bvel, bomega, bfree, bmass, breach, bdisp,
+            cand, ncand, bhist, bforce_chunks, bforce, bforce_sum, btrace,
+            g, k, gn, kt, gt, mu_pp, mu_pb, mu_pw, dt, skin, nchunks, max_disp2, reach):
+    """Run up to ``nsteps`` steps; stop early when a list must be rebuilt.
+
+    Returns (steps_done, reason): reason 0 = all steps done, 1 = a particle moved more than
+    skin/2 since the neighbour list was built (rebuild everything), 2 = a body moved more than
+    skin/2 since its candidate list was built (rebuild the body lists).
+    ``bforce_sum``/``wall_force_sum`` accumulate the per-step forces (divide by the steps for
+    the mean); ``btrace[s]`` (if long enough) receives body forces of step s.
+    """
+    nbody = bshape.shape[0]
+    half_skin2 = 0.25 * skin * skin
+    for step in range(nsteps):
+        pair_forces(x, v, w, rad, nbr, nn, hist, fbuf, tbuf, k, gn, kt, gt, mu_pp, dt, nchunks)
+        if nbody > 0:
+            body_forces(x, v, w, rad, fbuf, tbuf, bshape, bhalf, brot, bcen, bvel, bomega,
+                        cand, ncand, bhist, bforce_chunks, k, gn, kt, gt, mu_pb, dt, nchunks)
+            for b in range(nbody):
+                for q in range(6):
+                    s = 0.0
+                    for c in range(nchunks):
+                        s += bforce_chunks[c, b, q]
+                    bforce[b, q] = s
+                    bforce_sum[b, q] += s
+                    if step < btrace.shape[0]:
+                        btrace[step, b, q] = s
+                if bfree[b]:
+                    # free body (impact ball): translation under contact force and gravity
+                    bvel[b, 0] += bforce[b, 0] / bmass[b] * dt
+                    bvel[b, 1] += bforce[b, 1] / bmass[b] * dt
+                    bvel[b, 2] += (bforce[b, 2] / bmass[b] - g) * dt
+                for ax in range(3):
+                    bcen[b, ax] += bvel[b, ax] * dt
+                _rotate_body(brot[b], bomega[b, 0], bomega[b, 1], bomega[b, 2], dt)
+                sp = math.sqrt(bvel[b, 0] ** 2 + bvel[b, 1] ** 2 + bvel[b, 2] ** 2)
+                om = math.sqrt(bomega[b, 0] ** 2 + bomega[b, 1] ** 2 + bomega[b, 2] ** 2)
+                bdisp[b] += (sp + om * breach[b]) * dt
+        integrate(x, v, w, rad, inv_m, inv_i, x_ref, fbuf, tbuf, whist, wall_lo, wall_hi,
+                  wall_on, wall_force, g, k, gn, kt, gt, mu_pw, dt, skin, nchunks, max_disp2, reach)
+        for wl in range(6):
+            s = 0.0
+            for c in range(nchunks):
+                s += wall_force[c, wl]
+            wall_force_sum[wl] += s
+        dmax = 0.0
+        for c in range(nchunks):
+            if max_disp2[c] > dmax:
+                dmax = max_disp2[c]
+        if dmax > half_skin2:
+            return step + 1, 1
+        for b in range(nbody):
+            if math.sqrt(dmax) + bdisp[b] > 0.5 * skin:
+                return step + 1, 2
+    return nsteps, 0

@@ -1,0 +1,76 @@
+"""Rigid bodies in the bed: Newton's third law, momentum of a free body, save/reload."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from sim_node.dem import BedFileError, Body, DemParams, DemSystem, standard_bed
+from sim_node.dem import kernels as K
+
+
+def _bed_with_block(rng_seed=2):
+    x, r, p = standard_bed(600, layers=6, seed=rng_seed)
+    s = DemSystem(x, r, p, threads=1)
+    s.run(8000)
+    top = s.surface_height(0.9)
+    lx, ly = p.container
+    seg = Body("box", (0.0686, 0.028, 0.054), centre=(lx / 2, ly / 2, top - 0.01),
+               rot=np.array([[np.cos(0.3), -np.sin(0.3), 0], [np.sin(0.3), np.cos(0.3), 0], [0, 0, 1]]),
+               velocity=(0.1, 0.02, -0.05), omega=(0.0, 0.0, 1.0))
+    s.set_bodies([seg])
+    return s
+
+
+def test_newton_third_law_on_a_segment():
+    """Every body-particle contact puts equal and opposite forces on the body and the particle;
+    the body's torque about its centre equals the moment of the particles' reactions."""
+    s = _bed_with_block()
+    p = s.params
+    s.run(200)  # the segment ploughs into the bed
+    fbuf = np.zeros_like(s.fbuf)
+    tbuf = np.zeros_like(s.tbuf)
+    K.body_forces(s.x, s.v, s.w, s.rad, fbuf, tbuf, s.bshape, s.bhalf, s.brot, s.bcen, s.bvel,
+                  s.bomega, s.cand, s.ncand, s.bhist.copy(), s.bforce_chunks, p.k, p.G_n, p.kt,
+                  p.G_t, p.mu_pb, p.dt, s.nchunks)
+    body = s.bforce_chunks.sum(0)[0]
+    on_particles = fbuf.sum((0, 1))
+    assert np.abs(body[:3]).max() > 0.05  # N: really in contact
+    np.testing.assert_allclose(body[:3], -on_particles, rtol=1e-10, atol=1e-12)
+    # angular momentum balance about the body centre: sum (x_i - c) x F_i + T_i = -T_body
+    f_i = fbuf.sum(0)
+    t_i = tbuf.sum(0)
+    moment = np.cross(s.x - s.bcen[0], f_i).sum(0) + t_i.sum(0)
+    np.testing.assert_allclose(body[3:], -moment, rtol=1e-8, atol=1e-10)
+
+
+def test_free_ball_impact_conserves_momentum():
+    """A free sphere hits a free cluster with no gravity and no walls: total momentum kept."""
+    p = DemParams(gravity=0.0)
+    a = 0.0064
+    g = np.stack(np.meshgrid(np.arange(5), np.arange(5), np.arange(3), indexing="ij"), -1).reshape(-1, 3)
+    x = g * a + 0.05
+    r = np.full(len(x), 0.5 * p.diameter)
+    ball = Body("sphere", [0.03175], centre=(0.05 + 2 * a, 0.05 + 2 * a, 0.05 + 2 * a + 0.035),
+                velocity=(0.0, 0.3, -1.4), free=True, mass=0.385)
+    s = DemSystem(x, r, p, bodies=[ball], walls=False, threads=1)
+    m = s.mass
+    p0 = (m[:, None] * s.v).sum(0) + 0.385 * s.bvel[0]
+    s.run(3000)
+    p1 = (m[:, None] * s.v).sum(0) + 0.385 * s.bvel[0]
+    assert np.linalg.norm(s.v, axis=1).max() > 0.1  # the cluster was hit
+    np.testing.assert_allclose(p1, p0, rtol=0, atol=1e-9)
+
+
+def test_save_and_reload_bed(tmp_path):
+    s = _bed_with_block()
+    path = tmp_path / "bed.npz"
+    s.save(path, note="test")
+    t = DemSystem.load(path)
+    np.testing.assert_allclose(t.positions_by_id(), s.positions_by_id())
+    assert t.bodies[0].shape == "box" and t.n == s.n
+    np.testing.assert_allclose(t.bcen, s.bcen)
+    assert str(t.extra["note"]) == "test"
+    bad = tmp_path / "bad.npz"
+    bad.write_bytes(b"not a zip")
+    with pytest.raises(BedFileError, match="cannot read"):
+        DemSystem.load(bad)
