@@ -161,3 +161,34 @@ def test_fast_mode_runs_ahead_of_the_wall_clock_in_lock_step(ros_context):
     assert sim._n_cmd > 0.8 * 6.0 / 0.02              # a command for (nearly) every frame
     _check_swims(watch, 0.3)
     print(f"fast mode: 6 s simulated in {wall:.1f} s wall")
+
+
+def test_sim_robot_command_publishes_and_stops_cleanly_on_ctrl_c(ros_context, ros_env):
+    import signal
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from rclpy.executors import SingleThreadedExecutor
+
+    exe = str(Path(sys.executable).with_name("sandswim"))
+    proc = subprocess.Popen([exe, "sim-robot", "--mode", "realtime"], env=ros_env,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    watch = Watch(ros_context)
+    ex = SingleThreadedExecutor(context=ros_context)
+    ex.add_node(watch.node)
+    try:
+        end = time.monotonic() + 30
+        while len(watch.body) < 20 and time.monotonic() < end and proc.poll() is None:
+            ex.spin_once(timeout_sec=0.05)
+    finally:
+        proc.send_signal(signal.SIGINT)
+        out, _ = proc.communicate(timeout=20)
+        ex.remove_node(watch.node)
+        watch.node.destroy_node()
+        ex.shutdown()
+    assert len(watch.body) >= 20, out
+    assert proc.returncode in (0, 130), out
+    assert "Traceback" not in out, out
+    # no commands: the robot lies still at its start
+    assert np.allclose(watch.body, [0.30, 0.18], atol=1e-9)
