@@ -12,6 +12,9 @@ Output: ``/joint_states`` (simulated angles, rates, torques as effort), ``/clock
 ``/camera/image_raw`` rendered by :mod:`sim_node.render` (overhead pinhole camera) so the
 tracker runs on simulated video, and ``/diagnostics``; all at the camera rate.
 
+With ``render``, ``calibration_out`` writes the tracking calibration file (CONTRACT §7) of the
+rendered camera, so ``tracking`` can run on the simulated images as on real ones.
+
 Time: ``mode:=realtime`` follows the wall clock; ``mode:=fast`` runs as fast as possible under
 sim time (``/clock``): after each 20 ms frame it waits (up to ``lockstep_timeout`` s of wall
 time) for the next command, so a controller on ``use_sim_time`` stays in lock step.
@@ -57,7 +60,7 @@ class SimNode(Node):
     def __init__(self, cfg: RunConfig, effects: list[Effect] | None = None, mode: str = "realtime",
                  input_: str = "topic", serial_link: str | None = None, render: bool = False,
                  image_size: tuple[int, int] = (640, 360), duration: float | None = None,
-                 lockstep_timeout: float = 0.5, **kwargs):
+                 lockstep_timeout: float = 0.5, calibration_out: str | None = None, **kwargs):
         super().__init__("sim_robot", **kwargs)
         if mode not in ("realtime", "fast"):
             raise ValueError(f"mode = {mode!r}: realtime or fast")
@@ -98,6 +101,9 @@ class SimNode(Node):
 
             self.renderer = Renderer(cfg, Camera.default_for(cfg, width=image_size[0],
                                                              height=image_size[1]))
+            if calibration_out:
+                # the tracking calibration (CONTRACT §7) of exactly this rendered camera
+                self.renderer.camera.write_calibration(calibration_out, cfg.robot.mast_height)
             self.pub_img = self.create_publisher(Image, T.CAMERA_IMAGE, q(T.CAMERA_IMAGE))
         self.emulator = None
         if input_ == "topic":

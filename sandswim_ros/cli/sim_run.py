@@ -84,6 +84,9 @@ def register(sub) -> None:
                    help="publish /camera/image_raw (rendered overhead camera, bgr8)")
     n.add_argument("--image-size", default="640x360", metavar="WxH",
                    help="rendered image size in pixels (default 640x360)")
+    n.add_argument("--calibration-out", metavar="CALIB.yaml", default=None,
+                   help="with --render: write the rendered camera's tracking calibration "
+                        "(CONTRACT §7 file) for sandswim track / the tracker node")
     n.add_argument("--effect", action="append", default=[], metavar="NAME=VALUE,...",
                    help="physics effect(s) to switch on; repeatable")
     n.add_argument("--duration", type=float, default=None, metavar="S",
@@ -380,12 +383,15 @@ def run_node(args) -> int:
         raise UserError(f"--image-size {args.image_size}: each side must be in [16, 4096] px")
     if args.input == "serial" and not args.serial_link:
         raise UserError("--input serial needs --serial-link PATH (where the bridge connects)")
+    if args.calibration_out and not args.render:
+        raise UserError("--calibration-out needs --render (it describes the rendered camera)")
     if args.duration is not None and not args.duration > 0:
         raise UserError(f"--duration {args.duration:g}: must be > 0 s")
     from sim_node.node import main
 
     main(cfg, effects, mode=args.mode, input_=args.input, serial_link=args.serial_link,
-         render=args.render, image_size=(w, h), duration=args.duration)
+         render=args.render, image_size=(w, h), duration=args.duration,
+         calibration_out=args.calibration_out)
     return 0
 
 

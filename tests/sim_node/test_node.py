@@ -65,7 +65,7 @@ def _check_swims(w: Watch, min_dx: float) -> None:
     assert "sandswim: simulated robot" in w.diag
 
 
-def test_controller_drives_the_simulated_robot_over_topics(ros_context):
+def test_controller_drives_the_simulated_robot_over_topics(ros_context, tmp_path):
     from rclpy.executors import SingleThreadedExecutor
 
     from controller.node import ControllerNode
@@ -73,7 +73,9 @@ def test_controller_drives_the_simulated_robot_over_topics(ros_context):
     from sim_node.node import SimNode
 
     cfg = default_config()
-    sim = SimNode(cfg, mode="realtime", render=True, image_size=(320, 180), context=ros_context)
+    calib = tmp_path / "calib.yaml"
+    sim = SimNode(cfg, mode="realtime", render=True, image_size=(320, 180),
+                  calibration_out=str(calib), context=ros_context)
     watch = Watch(ros_context)
     ex = SingleThreadedExecutor(context=ros_context)
     ex.add_node(sim)
@@ -92,6 +94,10 @@ def test_controller_drives_the_simulated_robot_over_topics(ros_context):
     # the rendered overhead camera (best effort QoS: most frames arrive)
     assert len(watch.images) > 100
     assert set(watch.images) == {(320, 180, "bgr8", 320 * 180 * 3)}
+    import yaml
+
+    c = yaml.safe_load(calib.read_text())
+    assert len(c["image_points"]) >= 4 and c["marker_height"] == cfg.robot.mast_height
 
 
 def test_hardware_in_the_loop_through_the_emulated_microcontroller(ros_context, tmp_path):
