@@ -33,7 +33,8 @@ NAME=VALUE sets the effect's main parameter, NAME.PARAM=VALUE any parameter. Kno
 Writes DIR/sim_f<F>Hz.mcap per frequency (rosbag2 MCAP: /sandswim/run_config, /joint_commands,
 /joint_states, /tracking/head, /tracking/tail, /sim/segment_poses, /sim/joint_torques,
 /sim/body_pose, /clock) and DIR/summary.json (per run: frequency Hz, speed m/s, eta,
-wavelength m, torque_amplitude per joint N m, wall_time_s, sim_time_s).
+wavelength m, torque_amplitude per joint N m, wall_time_s (simulation), sim_time_s; also
+bag_wall_time_s, lateral_speed, amplitude_ratio, torque_peak, max_residual) and the eta fit.
 """
 
 
@@ -348,9 +349,11 @@ def simulate_sweep(cfg, frequencies, cycles: int = 3, physics: str | None = None
                  "realtime_factor": res.sim_time_s / wall if wall > 0 else None}
         if out is not None and bags:
             path = out / bag_name(f)
+            b0 = time.perf_counter()
             counts = write_sim_bag(path, res, ct, cm, run_config_yaml(cfg, physics, effects, f))
             entry["bag"] = path.name
             entry["messages"] = counts
+            entry["bag_wall_time_s"] = time.perf_counter() - b0
         log.info("%.3f Hz: v = %.4f m/s, eta = %.3f, lambda = %.3f m, peak torque %.3f N m, "
                  "%.1fx real time", f, m.speed, m.eta, m.wavelength, m.torque_peak,
                  entry["realtime_factor"] or 0.0)
