@@ -53,6 +53,19 @@ def _spin(executor, seconds: float) -> None:
         executor.spin_once(timeout_sec=0.005)
 
 
+def _spin_until_swum(executor, w: "Watch", dx: float, min_s: float, max_s: float,
+                     images: int = 0) -> None:
+    """Spin at least ``min_s`` and until the body moved ``dx`` m (and ``images`` frames came),
+    at most ``max_s`` s: a loaded CI machine may start the nodes late."""
+    start = time.monotonic()
+    while time.monotonic() - start < max_s:
+        executor.spin_once(timeout_sec=0.005)
+        if time.monotonic() - start < min_s or len(w.body) < 2:
+            continue
+        if w.body[-1][0] - w.body[0][0] > dx and len(w.images) >= images:
+            break
+
+
 def _check_swims(w: Watch, min_dx: float) -> None:
     body = np.array(w.body)
     assert body.shape[0] > 50, body.shape
@@ -84,7 +97,7 @@ def test_controller_drives_the_simulated_robot_over_topics(ros_context, tmp_path
     ctrl = ControllerNode(cfg, autostart=True, context=ros_context)
     ex.add_node(ctrl)
     try:
-        _spin(ex, 4.0)
+        _spin_until_swum(ex, watch, 0.15, 3.0, 15.0, images=150)
     finally:
         for n in (ctrl, sim, watch.node):
             ex.remove_node(n)
@@ -123,7 +136,7 @@ def test_hardware_in_the_loop_through_the_emulated_microcontroller(ros_context, 
     ctrl = ControllerNode(cfg, autostart=True, context=ros_context)
     ex.add_node(ctrl)
     try:
-        _spin(ex, 4.5)
+        _spin_until_swum(ex, watch, 0.12, 3.0, 15.0)
     finally:
         for n in (ctrl, bridge, sim, watch.node):
             ex.remove_node(n)
