@@ -347,7 +347,22 @@ def search_1d(problem: Problem, spec: ParamSpec, make: Callable[[float], list],
     span = spec.u_hi - spec.u_lo
     for _ in range(n_refine):
         us, cost = _hist_arrays(hist, spec)
+        fin = np.isfinite(cost)
         u_new, _, idx = parabolic_min(us, cost)
+        if fin.sum() >= 2:
+            uf, cf = us[fin], cost[fin]
+            kb = int(np.argmin(cf))
+            srt = np.sort(uf)
+            # the minimum at the edge of what was evaluated: step outwards (the parabola
+            # cannot extrapolate past its bracket), golden-ratio expansion up to the bound
+            if uf[kb] == srt[-1] and uf[kb] < spec.u_hi - 1e-9 * span:
+                u_new = min(uf[kb] + 1.618 * (uf[kb] - srt[-2]), spec.u_hi)
+                run(u_new)
+                continue
+            if uf[kb] == srt[0] and uf[kb] > spec.u_lo + 1e-9 * span:
+                u_new = max(uf[kb] - 1.618 * (srt[1] - uf[kb]), spec.u_lo)
+                run(u_new)
+                continue
         if any(abs(u_new - v) < 2e-3 * span for v in hist):
             # step into the wider neighbouring interval (golden section) instead
             k = int(np.argmin(np.abs(us - u_new)))

@@ -145,14 +145,11 @@ def _html(dx: Diagnosis, plots: dict[str, Path]) -> str:
     r = dx.report_dict()
     esc = html.escape
     rows = []
-    sel_names = {p["effect"] for p in (dx.selected.parts if dx.selected else [])}
     for c in dx.candidates:
         params = ", ".join(f"{k} = {v:.4g}" for k, v in c.values.items())
         ci = ", ".join(f"{k}: [{v[0]:.4g}, {v[1]:.4g}]" for k, v in c.ci.items()
                        if not k.endswith(".joint"))
-        mark = " (selected)" if dx.selected is c or (c.name in sel_names and "+" not in c.name
-                                                    and dx.selected and "+" not in
-                                                    dx.selected.name) else ""
+        mark = " (selected)" if dx.selected is c else ""
         rows.append(f"<tr><td>{esc(c.name)}{mark}</td><td>{esc(params)}</td><td>{esc(ci)}</td>"
                     f"<td>{c.heldout_error_before * 1000:.2f}</td>"
                     f"<td>{c.heldout_error_after * 1000:.2f}</td><td>{c.bic_delta:.0f}</td>"
