@@ -1,0 +1,147 @@
+"""``sandswim sweep``: eta, speed and torque against one wave/robot parameter, on dask.distributed.
+
+Each value is one task (a whole simulated wave run, RFT or DEM); tasks run on a
+``dask.distributed`` cluster: a LocalCluster on this machine by default, or the scheduler at
+``--scheduler ADDRESS`` (e.g. ``tcp://10.0.0.5:8786``, started with ``dask scheduler`` and
+``dask worker`` on the machines that do the work; they need this package installed). Results
+are collected into one table (``DIR/sweep.csv``, ``DIR/sweep.json``) and plot (``DIR/sweep.png``).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from ._common import add_config_arg, config_from_args, float_list
+
+PARAMETERS = {
+    "frequency": "wave frequency f (Hz)",
+    "amplitude": "wave amplitude beta0 (rad)",
+    "amplitude-ratio": "A/lambda of the body shape (beta0 solved for it)",
+    "segments": "number of rigid segments at fixed body length (motors = segments - 1)",
+    "periods": "wave periods on the body xi",
+}
+
+
+def register(sub) -> None:
+    p = sub.add_parser(
+        "sweep", help="eta/speed/torque against one parameter, on dask.distributed",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        description=__doc__ + "\nParameters:\n" + "\n".join(f"  {k:16s} {v}" for k, v in PARAMETERS.items()))
+    p.add_argument("--param", required=True, choices=sorted(PARAMETERS), help="what to vary")
+    p.add_argument("--values", required=True, type=float_list, metavar="V1,V2,...",
+                   help="the values (units as listed above; segments are whole numbers >= 2)")
+    add_config_arg(p)
+    p.add_argument("--physics", choices=("rft", "dem"), default="rft",
+                   help="rft (seconds per run) or dem (hours per run; needs medium.bed)")
+    p.add_argument("--cycles", type=int, default=3, help="whole cycles measured after the ramp (default 3)")
+    p.add_argument("--scheduler", metavar="ADDRESS", default=None,
+                   help="dask scheduler address; default: a LocalCluster on this machine")
+    p.add_argument("--workers", type=int, default=None,
+                   help="LocalCluster worker processes (default: one per core)")
+    p.add_argument("--out", required=True, metavar="DIR", help="output directory")
+    p.set_defaults(func=run)
+
+
+def configure(cfg, param: str, value: float):
+    """The run configuration with ``param`` set to ``value`` (raises UserError if invalid)."""
+    from sandswim_core.errors import UserError
+
+    if param == "frequency":
+        return cfg.with_changes(wave={"frequency": value})
+    if param == "amplitude":
+        return cfg.with_changes(wave={"amplitude": value})
+    if param == "periods":
+        return cfg.with_changes(wave={"periods": value})
+    if param == "amplitude-ratio":
+        from controller.shape import amplitude_for_ratio
+        beta0 = amplitude_for_ratio(value, cfg.wave.motors, cfg.wave.periods)
+        return cfg.with_changes(wave={"amplitude": beta0})
+    if param == "segments":
+        n = int(round(value))
+        if n != value or n < 2:
+            raise UserError(f"segments = {value:g}: must be a whole number >= 2")
+        return cfg.with_changes(robot={"segments": n}, wave={"motors": n - 1})
+    raise UserError(f"--param {param!r}: must be one of {', '.join(PARAMETERS)}")
+
+
+def run_one(cfg_yaml: str, param: str, value: float, physics: str, cycles: int) -> dict:
+    """One sweep point (runs on a dask worker): the run's metrics as a dict."""
+    import time
+
+    from sandswim_core.config import parse_yaml
+    from sim_node.runs import run_wave
+
+    cfg = configure(parse_yaml(cfg_yaml), param, value)
+    t0 = time.perf_counter()
+    _, m = run_wave(cfg, cycles=cycles, physics=physics)
+    d = m.to_dict()
+    return {"param": param, "value": value, "physics": physics, "frequency": d["frequency"],
+            "speed": d["speed"], "eta": d["eta"], "wavelength": d["wavelength"],
+            "amplitude_ratio": d["amplitude_ratio"], "torque_peak": d["torque_peak"],
+            "wall_time_s": time.perf_counter() - t0}
+
+
+def run(args) -> int:
+    from dask.distributed import Client, LocalCluster, as_completed
+    from tqdm import tqdm
+
+    from sandswim_core.errors import UserError
+
+    cfg = config_from_args(args)
+    for v in args.values:  # validate every point here, before any worker starts
+        configure(cfg, args.param, v)
+    if args.cycles < 1:
+        raise UserError(f"--cycles {args.cycles}: must be >= 1")
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    if args.scheduler:
+        client = Client(args.scheduler)
+        cluster = None
+    else:
+        cluster = LocalCluster(n_workers=args.workers, threads_per_worker=1, processes=True,
+                               dashboard_address=None)
+        client = Client(cluster)
+    try:
+        futures = [client.submit(run_one, cfg.to_yaml(), args.param, v, args.physics, args.cycles,
+                                 pure=False) for v in args.values]
+        rows = []
+        for fut in tqdm(as_completed(futures), total=len(futures), desc="sweep", unit="run"):
+            rows.append(fut.result())
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+    rows.sort(key=lambda r: r["value"])
+    write_outputs(rows, args.param, out)
+    for r in rows:
+        print(f"{args.param} = {r['value']:g}: eta = {r['eta']:.3f}, speed = {r['speed']:.4f} m/s, "
+              f"peak torque = {r['torque_peak']:.3f} N m")
+    print(f"wrote {out / 'sweep.csv'}, {out / 'sweep.json'}, {out / 'sweep.png'}")
+    return 0
+
+
+def write_outputs(rows: list[dict], param: str, out: Path) -> None:
+    import csv
+
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    keys = list(rows[0])
+    with open(out / "sweep.csv", "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=keys)
+        w.writeheader()
+        w.writerows(rows)
+    (out / "sweep.json").write_text(json.dumps(rows, indent=2))
+    x = [r["value"] for r in rows]
+    fig, axes = plt.subplots(1, 3, figsize=(11, 3.4))
+    for ax, key, label in zip(axes, ("eta", "speed", "torque_peak"),
+                              ("wave efficiency eta", "speed (m/s)", "peak motor torque (N m)")):
+        ax.plot(x, [r[key] for r in rows], "o-")
+        ax.set_xlabel(PARAMETERS[param])
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(out / "sweep.png", dpi=110)
+    plt.close(fig)
