@@ -5,7 +5,7 @@ import argparse
 import json
 from pathlib import Path
 
-from ._common import finite_float
+from ._common import finite_float, float_list
 
 
 def register(sub) -> None:
@@ -32,6 +32,26 @@ to sandswim_core/presets/ to use it by name). Each trial runs one DEM impact (se
     t.add_argument("--evaluations", type=int, default=25, help="max DEM impacts to run (default 25)")
     t.add_argument("--out", required=True, metavar="DIR", help="output directory")
     t.set_defaults(func=run_impact)
+
+    d = targets.add_parser(
+        "drag", formatter_class=argparse.RawDescriptionHelpFormatter,
+        help="drag a segment-sized block at 0-90 deg and fit the RFT law -> dem-calibrated preset",
+        description="""\
+Drag test: a block the size of one robot segment (0.0686 x 0.028 x 0.054 m) is dragged at
+--speed (m/s) with its top --depth below the surface, its velocity at each of --angles (deg) to
+its long axis. The mean resistive force per unit length (N/m) is fitted to the RFT law of
+CONTRACT §6 (C_S, C_F, C_L, cot gamma_0). Writes DIR/drag.json, DIR/drag_fit.png and
+DIR/dem-calibrated.yaml, a medium preset for the RFT simulator (copy it to
+sandswim_core/presets/). Default bed: pour and level 0.30 x 0.16 m, 0.11 m deep (~4e4 spheres;
+tens of minutes on 2 cores).""")
+    d.add_argument("--angles", type=float_list, default=[0, 30, 60, 90], metavar="A1,A2,...",
+                   help="angles psi (deg, 0-90) between velocity and block axis (default 0,30,60,90)")
+    d.add_argument("--speed", type=finite_float, default=0.25, help="m/s (default 0.25, the seed's)")
+    d.add_argument("--depth", type=finite_float, default=0.04, help="block top below surface, m (default 0.04)")
+    d.add_argument("--travel", type=finite_float, default=0.05, help="drag distance, m (default 0.05)")
+    d.add_argument("--bed", metavar="BED.npz", default=None, help="levelled bed (default: pour one)")
+    d.add_argument("--out", required=True, metavar="DIR", help="output directory")
+    d.set_defaults(func=run_drag)
     p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
 
 
@@ -82,4 +102,60 @@ def run_impact(args) -> int:
     print(f"k = {fit.k:.4g} N/m^1.5, G_n = {fit.G_n:.4g} kg/(s m^0.5), rms error "
           f"{fit.rms_error:.3g} m/s^2 ({fit.evaluations} DEM impacts); wrote {out}/")
     del np
+    return 0
+
+
+def run_drag(args) -> int:
+    import numpy as np
+    import yaml
+
+    from sandswim_core.errors import UserError
+    from sim_node.dem import DemSystem
+    from sim_node.dem.drag import drag_test, fit_rft, rft_forces, rft_preset
+    from sim_node.dem.robot import level, pour_bed
+
+    if not args.angles or min(args.angles) < 0 or max(args.angles) > 90:
+        raise UserError(f"--angles {args.angles}: each must be in [0, 90] deg")
+    if len(args.angles) < 3:
+        raise UserError("--angles: need at least 3 angles to fit the RFT law")
+    if args.bed:
+        bed = DemSystem.load(args.bed)
+    else:
+        bed = pour_bed((0.30, 0.16), 0.11)
+        bed.run(30000, progress=True, desc="pour")
+        level(bed, 0.11)
+        bed.run(5000, progress=True, desc="settle")
+    from tqdm import tqdm
+    points = []
+    for a in tqdm(args.angles, desc="drag tests", unit="angle"):
+        try:
+            points.append(drag_test(bed, a, speed=args.speed, depth=args.depth, travel=args.travel))
+        except ValueError as exc:
+            raise UserError(f"drag test at {a:g} deg: {exc} (shorten --travel or use a longer bed)") from None
+    fit = fit_rft(points)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "drag.json").write_text(json.dumps(
+        {"points": [pt.__dict__ for pt in points], "fit": fit, "speed": args.speed,
+         "depth": args.depth}, indent=2))
+    preset = rft_preset(fit, args.depth, f"sandswim calibrate drag: DEM block drag at "
+                                         f"{args.speed:g} m/s, angles {args.angles}, rms {fit['rms']:.3g} N/m")
+    (out / "dem-calibrated.yaml").write_text(yaml.safe_dump(preset, sort_keys=False))
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    psi = np.linspace(0, np.pi / 2, 50)
+    fp, fl = rft_forces(psi, fit["C_S"], fit["C_F"], fit["C_L"], fit["cot_gamma0"])
+    fig, ax = plt.subplots(figsize=(6, 4))
+    ax.plot([pt.psi_deg for pt in points], [pt.f_perp for pt in points], "bo", label="DEM F_perp")
+    ax.plot([pt.psi_deg for pt in points], [pt.f_par for pt in points], "rs", label="DEM F_par")
+    ax.plot(np.degrees(psi), fp, "b-", label="RFT fit F_perp")
+    ax.plot(np.degrees(psi), fl, "r-", label="RFT fit F_par")
+    ax.set_xlabel("psi (deg)")
+    ax.set_ylabel("force per unit length (N/m)")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(out / "drag_fit.png", dpi=120)
+    print(f"C_S = {fit['C_S']:.3g} N/m, C_F = {fit['C_F']:.3g} N/m, C_L = {fit['C_L']:.3g} N/m, "
+          f"cot_gamma0 = {fit['cot_gamma0']:.3g}; wrote {out}/")
     return 0

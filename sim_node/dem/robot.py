@@ -275,9 +275,13 @@ class DemRobot:
 def carve_robot(system: DemSystem, robot: DemRobot) -> int:
     """Remove the spheres that overlap the robot's segments (it is placed into a settled bed).
     Returns how many were removed."""
+    return carve_bodies(system, range(robot.first_body, robot.first_body + robot.n_seg))
+
+
+def carve_bodies(system: DemSystem, bodies) -> int:
+    """Remove the spheres that overlap the given box bodies (indices). Returns how many."""
     keep = np.ones(system.n, bool)
-    for k in range(robot.n_seg):
-        b = robot.first_body + k
+    for b in bodies:
         d = _box_distance(system.x, system.bhalf[b], system.brot[b], system.bcen[b])
         keep &= d > system.rad
     removed = int((~keep).sum())

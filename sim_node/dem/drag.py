@@ -1,0 +1,100 @@
+"""Drag tests: a segment-sized block dragged through the bed at angles 0-90 deg, fitted to RFT.
+
+The block (one robot segment: 0.0686 x 0.028 x 0.054 m by default) is held at the robot's depth
+(top ``depth`` below the surface) and moved at constant speed in the horizontal plane, its
+velocity making angle ``psi`` with its long axis. The mean force over the second half of the
+travel, per unit block length, split into the components perpendicular and parallel to the axis,
+is what resistive force theory (CONTRACT §6) describes::
+
+    F_perp = C_S*sin(beta_0) + C_F*sin(psi),  F_par = C_F*cos(psi) + C_L*(1 - sin(psi)),
+    tan(beta_0) = cot(gamma_0)*sin(psi)
+
+:func:`fit_rft` finds C_S, C_F, C_L (linear least squares) and cot(gamma_0) (grid) from the
+measured forces; :func:`rft_preset` turns them into a medium preset (``dem-calibrated``).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .engine import Body, DemSystem
+
+SEGMENT_SIZE = (0.48 / 7, 0.028, 0.054)  # m: one robot segment (CONTRACT §2)
+
+
+@dataclass
+class DragPoint:
+    psi_deg: float
+    f_perp: float   # N/m, per unit block length, opposing the motion
+    f_par: float    # N/m
+
+
+def drag_test(bed: DemSystem, psi_deg: float, speed: float = 0.25, depth: float = 0.04,
+              travel: float = 0.04, size=SEGMENT_SIZE, surface: float | None = None) -> DragPoint:
+    """Drag the block through a copy of ``bed`` at ``psi_deg`` (deg) and ``speed`` (m/s)."""
+    p = bed.params
+    ids_x = bed.positions_by_id()
+    rad = np.empty_like(bed.rad)
+    rad[bed.ids] = bed.rad
+    s = DemSystem(ids_x, rad, p, threads=bed.threads)
+    surface = s.surface_height(0.9) if surface is None else surface
+    lx, ly = p.container
+    psi = math.radians(psi_deg)
+    # block axis along x rotated by -psi so that the velocity (+x) makes angle psi with it
+    c, sn = math.cos(-psi), math.sin(-psi)
+    rot = np.array([[c, -sn, 0.0], [sn, c, 0.0], [0.0, 0.0, 1.0]])
+    half_ext = 0.5 * (abs(size[0] * c) + abs(size[1] * sn))
+    x0 = half_ext + 0.01
+    if x0 + travel + half_ext > lx - 0.01:
+        raise ValueError("bed too short for this travel")
+    z = surface - depth - 0.5 * size[2]
+    block = Body("box", size, centre=(x0, 0.5 * ly, z), rot=rot, velocity=(speed, 0.0, 0.0))
+    s.set_bodies([block])
+    from .robot import carve_bodies
+    carve_bodies(s, [0])
+    steps = int(round(travel / speed / p.dt))
+    trace = np.zeros((steps, 1, 6))
+    s.run(steps, trace=trace)
+    f = trace[steps // 2:, 0, :2].mean(0)  # N, force of the medium on the block (x, y)
+    axis = rot[:2, 0]
+    normal = np.array([-axis[1], axis[0]])
+    # the velocity has components >= 0 along the axis and the normal; the resistive force
+    # opposes them, so its magnitudes are minus its projections
+    f_par = -float(f @ axis)
+    f_perp = -float(f @ normal)
+    return DragPoint(psi_deg, f_perp / size[0], f_par / size[0])
+
+
+def rft_forces(psi, cs, cf, cl, cot_g0):
+    """RFT forces per unit length (N/m) at angles ``psi`` (rad): (F_perp, F_par)."""
+    psi = np.asarray(psi, float)
+    beta0 = np.arctan(cot_g0 * np.sin(psi))
+    return cs * np.sin(beta0) + cf * np.sin(psi), cf * np.cos(psi) + cl * (1 - np.sin(psi))
+
+
+def fit_rft(points: list[DragPoint], cot_grid=None) -> dict:
+    """Least-squares RFT coefficients from drag points: C_S, C_F, C_L (N/m), cot_gamma0, rms."""
+    psi = np.radians([pt.psi_deg for pt in points])
+    y = np.concatenate([[pt.f_perp for pt in points], [pt.f_par for pt in points]])
+    best = None
+    for cg in (np.linspace(0.2, 5.0, 97) if cot_grid is None else cot_grid):
+        sb = np.sin(np.arctan(cg * np.sin(psi)))
+        # unknowns (C_S, C_F, C_L): perp rows [sin b0, sin psi, 0], par rows [0, cos psi, 1-sin psi]
+        a = np.vstack([np.c_[sb, np.sin(psi), np.zeros_like(psi)],
+                       np.c_[np.zeros_like(psi), np.cos(psi), 1 - np.sin(psi)]])
+        coef, *_ = np.linalg.lstsq(a, y, rcond=None)
+        coef = np.maximum(coef, 0.0)
+        rms = float(np.sqrt(np.mean((a @ coef - y) ** 2)))
+        if best is None or rms < best["rms"]:
+            best = {"C_S": float(coef[0]), "C_F": float(coef[1]), "C_L": float(coef[2]),
+                    "cot_gamma0": float(cg), "rms": rms}
+    return best
+
+
+def rft_preset(fit: dict, depth: float, source: str) -> dict:
+    """A medium preset mapping (like plastic-6mm-reference.yaml) from :func:`fit_rft`."""
+    return {"name": "dem-calibrated", "model": "rft", "depth": depth, "C_S": round(fit["C_S"], 4),
+            "C_F": round(fit["C_F"], 4), "C_L": round(fit["C_L"], 4),
+            "cot_gamma0": round(fit["cot_gamma0"], 4), "source": source}
