@@ -20,6 +20,7 @@ import threading
 import time
 
 from rcl_interfaces.msg import SetParametersResult
+from rclpy._rclpy_pybind11 import RCLError
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
@@ -118,8 +119,15 @@ class ControllerNode(Node):
                 pass
             woke = time.monotonic_ns()
             self.lateness_ns.append(woke - deadline)
-            if self._publish_due((woke - mono0) // FRAME_PERIOD_NS):
+            if not self.context.ok():  # Ctrl-C shut the context down before destroy_node()
                 return
+            try:
+                if self._publish_due((woke - mono0) // FRAME_PERIOD_NS):
+                    return
+            except RCLError:
+                if not self.context.ok():
+                    return  # shut down between the check and the publish
+                raise
 
     def _begin(self, now_ns: int) -> None:
         with self._lock:

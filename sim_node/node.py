@@ -45,6 +45,8 @@ from .simulate import Simulator, segment_poses
 
 #: Commands kept for the latency effect (s of history).
 HISTORY_S = 2.0
+#: Camera samples one step may render; a larger (late) batch renders only its newest image.
+MAX_RENDER_BATCH = 3
 
 
 def _pose(x: float, y: float, heading: float) -> Pose:
@@ -115,10 +117,13 @@ class SimNode(Node):
             self.emulator = McuEmulator(None, calibration=cfg, on_targets=self._on_targets,
                                         link_path=serial_link).start()
             self.serial_path = self.emulator.link_path or self.emulator.path
-        self._publish_sample(self.sim.state_sample(), 0)
         period = FRAME_PERIOD_S if mode == "realtime" else 0.001
         self.create_timer(period, self._step)
         self.create_timer(1.0, self._diagnose)
+        # Sim time 0 = now, after the set-up (the renderer's background takes a second or two).
+        self._wall0 = time.monotonic()
+        self._epoch_ns = time.time_ns() if mode == "realtime" else 0
+        self._publish_sample(self.sim.state_sample(), 0)
         self._wall_last_diag = time.monotonic()
         self._t_last_diag = 0.0
         self.get_logger().info(
@@ -191,12 +196,17 @@ class SimNode(Node):
         s = self.sim.advance(target, ct, cm, out_t)
         with self._lock:
             self._t = target
-        for k in range(s["t"].size):
-            self._publish_sample({key: v[k:k + 1] for key, v in s.items()}, k)
+        n = s["t"].size
+        for k in range(n):
+            # Behind the wall clock (a slow start, a loaded machine) the camera drops frames, as
+            # a real one does (gaps in the image stamps), instead of rendering the backlog and
+            # falling further behind: only the newest image of a late batch is rendered.
+            render = n <= MAX_RENDER_BATCH or k == n - 1
+            self._publish_sample({key: v[k:k + 1] for key, v in s.items()}, k, render=render)
         if s["t"].size:
             self._next_out = float(s["t"][-1]) + self.out_dt
 
-    def _publish_sample(self, s: dict, _k: int) -> None:
+    def _publish_sample(self, s: dict, _k: int, render: bool = True) -> None:
         t = float(s["t"][0])
         ns = self._epoch_ns + int(round(t * 1e9))
         stamp = msgconv.ns_to_stamp(ns)
@@ -218,7 +228,7 @@ class SimNode(Node):
         self.pub_body.publish(body)
         self.last_body = (t, float(pose[:, 0].mean()), float(pose[:, 1].mean()))
         self.last_residual = float(s["residual"][0])
-        if self.renderer is not None:
+        if self.renderer is not None and render:
             self.pub_img.publish(msgconv.image_msg(self.renderer.render(pose, t), ns, "camera"))
 
     def _diagnose(self) -> None:

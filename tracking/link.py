@@ -236,8 +236,14 @@ class FrameTracker:
         def free(c):
             return all(np.hypot(*(c.xy - p)) > 2 * self.radius for p in taken)
 
-        if len(missing) == 2 and self.states["head"].xy is None and self.states["tail"].xy is None:
+        if len(missing) == 2:
+            # Both gone (never seen, or lost together, e.g. after a run of dropped frames): find
+            # them as a pair. Searched one by one, each would count the other as a look-alike
+            # rival and neither would ever be re-acquired.
             self._initialise(found, pools)
+            for n in NAMES:
+                if found[n] is not None and t - self.states[n].t_last > self.max_predict:
+                    self.states[n].vel = np.zeros(2)  # velocity unknown after a loss
             return
         for n in missing:
             st = self.states[n]

@@ -1,0 +1,149 @@
+"""``sandswim run``: the whole graph with one command (controller, bridge, robot, tracker, recorder)."""
+from __future__ import annotations
+
+import argparse
+
+from ._common import add_config_arg, finite_float
+
+DESCRIPTION = """\
+Start the whole graph, each node in its own process over ROS 2 (Fast DDS), and stop it cleanly
+on Ctrl-C (or after --duration):
+
+  --robot sim     controller -> servo bridge -> serial bytes -> microcontroller emulator on a pty
+                  -> simulated robot (RFT) -> rendered overhead camera -> tracker  [-> recorder]
+                  (hardware in the loop: the same bytes a real microcontroller gets); with
+                  --direct the simulated robot takes /joint_commands itself (no bridge).
+  --robot serial  controller -> servo bridge -> --port (the physical robot's microcontroller)
+                  [-> tracker on /camera/image_raw when --calibration is given] [-> recorder]
+
+The launcher publishes the run configuration on /sandswim/run_config (transient-local) and the
+controller starts the wave once the robot side (and the recorder) listen, so a recording holds
+the run from its first frame. Node logs go to LOGDIR (default: a folder beside the recording,
+or ./out/run-logs).
+"""
+
+
+def register(sub) -> None:
+    p = sub.add_parser("run", help="the whole graph: controller, bridge, robot, tracker, recorder",
+                       description=DESCRIPTION, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--robot", choices=("sim", "serial"), required=True,
+                   help="sim: the simulated robot; serial: the physical robot on --port")
+    p.add_argument("--port", help="serial device of the microcontroller (with --robot serial)")
+    add_config_arg(p)
+    p.add_argument("--record", metavar="OUT.mcap", help="record every topic into this bag")
+    p.add_argument("--duration", type=finite_float, default=None, metavar="S",
+                   help="stop after S seconds (default: until Ctrl-C)")
+    p.add_argument("--direct", action="store_true",
+                   help="with --robot sim: feed /joint_commands to the simulator, no bridge")
+    p.add_argument("--no-camera", action="store_true",
+                   help="with --robot sim: no rendered camera and no tracker")
+    p.add_argument("--image-size", default="640x360", metavar="WxH",
+                   help="rendered camera size in pixels (default 640x360)")
+    p.add_argument("--calibration", metavar="CALIB.yaml",
+                   help="with --robot serial: tracking calibration; starts the tracker")
+    p.add_argument("--effect", action="append", default=[], metavar="NAME=VALUE,...",
+                   help="with --robot sim: physics effect(s) of sim-run")
+    p.add_argument("--log-dir", metavar="LOGDIR", help="where node logs go")
+    p.set_defaults(func=run)
+
+
+def build_nodes(args, cfg_path: str, workdir):
+    """The node processes of the graph, in start order (the controller last)."""
+    from pathlib import Path
+
+    from sandswim_core.errors import UserError
+    from sandswim_ros.graph import NodeProcess
+
+    cfg_args = ["--config", cfg_path]
+    nodes: list[NodeProcess] = []
+    listeners = 0  # subscribers of /joint_commands the controller waits for
+    calibration = args.calibration
+    if args.robot == "sim":
+        link = Path(workdir) / "mcu"
+        sim_args = ["sim-robot", *cfg_args, "--mode", "realtime"]
+        for e in args.effect:
+            sim_args += ["--effect", e]
+        if not args.no_camera:
+            calibration = str(Path(workdir) / "camera_calibration.yaml")
+            sim_args += ["--render", "--image-size", args.image_size, "--calibration-out", calibration]
+        if args.direct:
+            nodes.append(NodeProcess("sim_robot", sim_args))
+        else:
+            sim_args += ["--input", "serial", "--serial-link", str(link)]
+            nodes.append(NodeProcess("sim_robot", sim_args, ready=link.exists))
+            nodes.append(NodeProcess("servo_bridge", ["bridge", *cfg_args, "--port", str(link)]))
+        listeners += 1
+        if calibration:
+            nodes[0].ready = (lambda c=Path(calibration), first=nodes[0].ready:
+                              c.exists() and (first is None or first()))
+    else:
+        if not args.port:
+            raise UserError("--robot serial needs --port DEV (the microcontroller's serial device)")
+        nodes.append(NodeProcess("servo_bridge", ["bridge", *cfg_args, "--port", args.port]))
+        listeners += 1
+    if calibration:
+        nodes.append(NodeProcess("tracker", ["track-live", "--calibration", calibration, *cfg_args]))
+    if args.record:
+        nodes.append(NodeProcess("recorder", ["record", "--force", args.record]))
+        listeners += 1
+    nodes.append(NodeProcess("controller", ["controller", *cfg_args,
+                                            "--wait-for-subscribers", str(listeners)]))
+    return nodes
+
+
+def run(args) -> int:
+    import logging
+    import os
+    import signal
+    import tempfile
+    from pathlib import Path
+
+    from controller.safety import check_wave
+    from sandswim_core.config import load_config
+    from sandswim_core.errors import UserError
+    from sandswim_ros.bag.dds import apply_large_sample_profile
+    from sandswim_ros.graph import Graph, publish_run_config
+
+    log = logging.getLogger("sandswim.run")
+    cfg = load_config(args.config)
+    check_wave(cfg.wave, cfg.servo)          # refuse before starting anything
+    if args.robot == "serial" and (args.direct or args.effect):
+        raise UserError("--direct and --effect apply to --robot sim only")
+    if args.record and Path(args.record).exists():
+        raise UserError(f"{args.record} exists: choose another name (nothing was overwritten)")
+    workdir = Path(tempfile.mkdtemp(prefix="sandswim-run-"))
+    cfg_path = workdir / "run.yaml"
+    cfg_path.write_text(cfg.to_yaml())
+    log_dir = Path(args.log_dir) if args.log_dir else (
+        Path(args.record).with_suffix("").parent / (Path(args.record).stem + "-logs")
+        if args.record else Path("out/run-logs"))
+    env = dict(os.environ)
+    apply_large_sample_profile(env)          # camera images unfragmented in every process
+    os.environ.update({k: v for k, v in env.items() if k.startswith("FASTRTPS")})
+
+    import rclpy
+
+    rclpy.init()
+    config_node = publish_run_config(cfg.to_yaml())
+    graph = Graph(build_nodes(args, str(cfg_path), workdir), cfg.to_yaml(), log_dir, env=env)
+    signal.signal(signal.SIGINT, graph.request_stop)
+    signal.signal(signal.SIGTERM, graph.request_stop)
+    print(f"sandswim run: {args.robot} robot; node logs in {log_dir}", flush=True)
+    try:
+        graph.start()
+        print("sandswim run: graph up (" + ", ".join(n.name for n in graph.nodes) + "); Ctrl-C stops",
+              flush=True)
+        status = graph.supervise(args.duration)
+    except RuntimeError as exc:
+        raise UserError(str(exc)) from None
+    finally:
+        graph.stop()
+        config_node.destroy_node()
+        rclpy.try_shutdown()
+    if graph.failed is not None:
+        print(f"sandswim run: {graph.failed.name} stopped unexpectedly; see {graph.failed.log_path}")
+        return 1
+    if args.record:
+        print(f"sandswim run: recorded {args.record}")
+    log.info("graph stopped")
+    return status
