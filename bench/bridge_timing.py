@@ -49,7 +49,7 @@ def _burn() -> None:  # pragma: no cover - a load generator
 
 def _mcu(conn, priority: int) -> None:
     from sandswim_core.config import default_config
-    from servo_bridge.bridge import set_realtime
+    from sandswim_core.realtime import set_realtime
     from servo_bridge.emulator import McuEmulator
 
     # The emulator stands for dedicated hardware: give it the CPU when bytes arrive, so its
@@ -73,7 +73,7 @@ def _mcu(conn, priority: int) -> None:
 
 def _raw_reader(fd: int, n_bytes: int, frame_bytes: int, priority: int, conn) -> None:
     """Stamp every arrival; a read holding several writes stamps each with the read's time."""
-    from servo_bridge.bridge import set_realtime
+    from sandswim_core.realtime import set_realtime
 
     set_realtime(priority)
     ts, got = [], 0
@@ -97,7 +97,7 @@ def transport_floor(seconds: float, priority: int, ctx) -> dict:
     import pty
     import tty
 
-    from servo_bridge.bridge import set_realtime
+    from sandswim_core.realtime import set_realtime
 
     master, slave = pty.openpty()
     tty.setraw(slave)
@@ -209,7 +209,7 @@ def main(argv=None) -> int:
     # Every thread of this process that can hold the GIL must be real-time too, or the heartbeat
     # waits for a preempted normal-priority GIL holder (priority inversion): set it on the main
     # thread before the others start, they inherit it.
-    from servo_bridge.bridge import set_realtime
+    from sandswim_core.realtime import set_realtime
 
     set_realtime(args.realtime_priority - 1 if args.realtime_priority > 1 else 0)
     hb = Heartbeat(bridge, on_tick=on_tick, spin_us=args.spin_us,

@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import math
 from collections import deque
-import os
 import threading
 import time
 
@@ -30,6 +29,7 @@ from controller.wave import State, WaveGenerator
 from sandswim_core.config import RunConfig
 from sandswim_core.constants import FRAME_PERIOD_NS
 from sandswim_core.errors import SafetyError
+from sandswim_core.realtime import set_realtime
 from sandswim_ros.msgconv import joint_state
 from sandswim_ros.node_util import OK, WARN, Diagnostics, declare_ranged
 from sandswim_ros.topics import JOINT_COMMANDS, joint_names, qos_for
@@ -96,11 +96,7 @@ class ControllerNode(Node):
 
     # -- frame loop -------------------------------------------------------------------------
     def _frame_loop(self, priority: int) -> None:
-        if priority > 0:
-            try:  # Linux: applies to this thread only
-                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-            except (OSError, AttributeError) as exc:
-                self.get_logger().warning(f"real-time priority {priority} refused ({exc}); running normal")
+        set_realtime(priority)
         mono0 = None
         while not self._stop_thread.is_set():
             if mono0 is None:

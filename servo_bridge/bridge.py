@@ -27,6 +27,8 @@ from typing import Callable, Sequence
 
 import numpy as np
 
+from sandswim_core.realtime import set_realtime
+
 from . import protocol as P
 from .calibration import PulseResult, ServoCalibration
 from .cd4017 import CounterLayout
@@ -251,25 +253,6 @@ class ServoBridge:
             reply_framing_errors=self._decoder.framing_errors,
             connects=ls.connects if ls else 0, losses=ls.losses if ls else 0,
             last_error=ls.last_error if ls else "")
-
-
-def set_realtime(priority: int) -> bool:
-    """Put the calling thread under SCHED_FIFO ``priority`` (1..99; needs CAP_SYS_NICE).
-
-    On a loaded machine this is what keeps a 20 ms period within a fraction of a millisecond:
-    the thread then preempts every normal process when its deadline comes. Returns False (and
-    logs why) if refused; 0 does nothing.
-    """
-    import os
-
-    if priority <= 0:
-        return False
-    try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(int(priority)))
-    except (OSError, AttributeError) as exc:
-        log.warning("real-time priority %d refused (%s); running at normal priority", priority, exc)
-        return False
-    return True
 
 
 def phase_correction(latency_ns: int, lead_ns: int, period_ns: int = FRAME_NS,
