@@ -4,9 +4,9 @@ exact) and cut the held-out error at least in half; with no effect it must find 
 disturbance outside its library it must say "unexplained", not pick a wrong effect.
 
 Runs: 3 frequencies (1, 1.5, 2 Hz) x 3 cycles, 0.5 mm tracking noise. A representative subset
-runs by default (speed limit, joint offset, one no-effect case, the unexplained case); set
-SANDSWIM_FULL_DIAGNOSIS=1 for every CONTRACT §8 effect and the second no-effect case
-(about 20 s each).
+runs by default (speed limit from ``sandswim sim-run`` bags, joint offset, one no-effect case,
+the unexplained case); set SANDSWIM_FULL_DIAGNOSIS=1 for every CONTRACT §8 effect, the second
+no-effect case and a two-effect composition (about 20 s each on an idle machine).
 """
 from __future__ import annotations
 
@@ -27,7 +27,8 @@ full_only = pytest.mark.skipif(not FULL, reason="set SANDSWIM_FULL_DIAGNOSIS=1 (
 NOISE = 0.0005  # m, per coordinate
 
 EFFECT_CASES = [
-    pytest.param("servo_speed_limit", {"max_speed": 4.6}, id="servo_speed_limit"),
+    pytest.param("servo_speed_limit", {"max_speed": 4.6}, id="servo_speed_limit",
+                 marks=full_only),
     pytest.param("joint_offset", {"joint": 4, "offset": 0.12}, id="joint_offset"),
     pytest.param("command_latency", {"delay": 0.06}, id="command_latency", marks=full_only),
     pytest.param("backlash", {"width": 0.12}, id="backlash", marks=full_only),
@@ -111,3 +112,30 @@ def test_two_effects_are_composed_when_one_is_not_enough(tmp_path):
     for s in rep["selected"]:
         for key, true in truth[s["effect"]].items():
             assert s["parameters"][key] == pytest.approx(true, rel=0.2)
+
+
+def test_sim_run_bags_with_added_noise(tmp_path):
+    """The simulator's own CLI makes the "real" bags (servo speed limit 4.6 rad/s); tracking
+    noise is added to them; the diagnosis gets only the bags."""
+    import numpy as np
+
+    from sandswim_ros.bag import load_run
+    from sim2real import from_run_data
+
+    sim_dir = tmp_path / "sim"
+    assert main(["sim-run", "--frequency", "1,1.5,2", "--cycles", "3", "--effect",
+                 "servo_speed_limit=4.6", "--out", str(sim_dir), "--quiet"]) == 0
+    rng = np.random.default_rng(12)
+    recs = []
+    for bag in sorted(sim_dir.glob("*.mcap")):
+        rec = from_run_data(load_run(bag))
+        rec.head = rec.head + rng.normal(0, NOISE, rec.head.shape)
+        rec.tail = rec.tail + rng.normal(0, NOISE, rec.tail.shape)
+        recs.append(rec)
+    assert len(recs) == 3
+    rep = _diagnose_bags(tmp_path, recs)
+    _check_contract_shape(rep)
+    assert [s["effect"] for s in rep["selected"]] == ["servo_speed_limit"], rep["explanation"]
+    assert rep["selected"][0]["parameters"]["max_speed"] == pytest.approx(4.6, rel=0.2)
+    cand = next(c for c in rep["candidates"] if c["effect"] == "servo_speed_limit")
+    assert cand["heldout_error_after"] <= 0.5 * cand["heldout_error_before"]
