@@ -7,8 +7,8 @@ PY     := $(VENV)/bin/python
 PIP    := $(VENV)/bin/pip
 # Labs with a system ROS 2 install: `make EXTRAS=test test` after `source /opt/ros/jazzy/setup.bash`.
 EXTRAS ?= ros,test,sweep
-STAMP  := $(VENV)/.installed-$(subst $(comma),-,$(EXTRAS))
 comma  := ,
+STAMP  := $(VENV)/.installed-$(subst $(comma),-,$(EXTRAS))
 DEMO_OUT ?= out/demo
 # Each test run gets its own DDS domain so parallel runs on one machine never see each other.
 export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
