@@ -138,8 +138,9 @@ class DemSystem:
         self.bforce = np.zeros((nb, 6))
         self.bforce_sum = np.zeros((nb, 6))
         self.bforce_chunks = np.zeros((self.nchunks, max(nb, 1), 6))
-        self.cand = np.zeros((nb, 256), np.int64)
-        self.ncand = np.zeros(nb, np.int64)
+        self.cand = np.zeros(1024, np.int64)
+        self.cand_body = np.zeros(1024, np.int64)
+        self.ncand = 0
         self._build_candidates()
         if hasattr(self, "reach"):
             self._update_reach()
@@ -161,9 +162,14 @@ class DemSystem:
         if len(self.bodies) == 0:
             return
         margin = self.params.skin
-        while not K.body_candidates(self.x, self.rad, self.bcen, self.breach, margin,
-                                    self.cand, self.ncand):
-            self.cand = np.zeros((len(self.bodies), 2 * self.cand.shape[1]), np.int64)
+        while True:
+            m = K.body_candidates(self.x, self.rad, self.bcen, self.breach, margin,
+                                  self.cand, self.cand_body)
+            if m >= 0:
+                break
+            self.cand = np.zeros(2 * len(self.cand), np.int64)
+            self.cand_body = np.zeros(2 * len(self.cand), np.int64)
+        self.ncand = int(m)
         self.bdisp[:] = 0.0
 
     # ------------------------------------------------------------------ neighbour list
@@ -203,15 +209,17 @@ class DemSystem:
 
     def _update_reach(self) -> None:
         """Highest particle index each chunk's force buffer can touch (its own range, its
-        partners, and every particle for chunk 0, which also receives the body forces)."""
+        partners; every particle when there are bodies: body contacts go to any chunk)."""
         n = len(self.x)
-        self.reach = np.full(self.nchunks, n - 1, np.int64)
+        self.reach = np.zeros((self.nchunks, 2), np.int64)
+        self.reach[:, 1] = n - 1
         if len(self.bodies) > 0 or n == 0:
             return
         for c in range(self.nchunks):
             lo, hi = c * n // self.nchunks, (c + 1) * n // self.nchunks
+            self.reach[c, 0] = lo
             if hi > lo:
-                self.reach[c] = max(hi - 1, int(np.max(self.nbr[lo:hi][self._mask(lo, hi)], initial=-1)))
+                self.reach[c, 1] = max(hi - 1, int(np.max(self.nbr[lo:hi][self._mask(lo, hi)], initial=-1)))
 
     def _mask(self, lo: int, hi: int) -> np.ndarray:
         return np.arange(self.nbr.shape[1])[None, :] < self.nn[lo:hi, None]
@@ -242,7 +250,7 @@ class DemSystem:
                 self.wall_lo, self.wall_hi, self.wall_on, self.wall_force, self.wall_force_sum,
                 self.bshape, self.bhalf, self.brot, self.bcen, self.bvel, self.bomega,
                 self.bfree, self.bmass, self.breach, self.bdisp,
-                self.cand, self.ncand, self.bhist, self.bforce_chunks, self.bforce,
+                self.cand, self.cand_body, self.ncand, self.bhist, self.bforce_chunks, self.bforce,
                 self.bforce_sum, tr, p.gravity, p.k, p.G_n, p.kt, p.G_t, p.mu_pp, p.mu_pb,
                 p.mu_pw, p.dt, p.skin, self.nchunks, self.max_disp2, self.reach)
             done += n_done

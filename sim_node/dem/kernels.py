@@ -209,9 +209,9 @@ def integrate(x, v, w, rad, inv_m, inv_i, x_ref, fbuf, tbuf, whist, wall_lo, wal
             ty = 0.0
             tz = 0.0
             for b in range(nb):
-                # buffer b holds forces only on particles lo_b .. reach[b] (half list in
-                # cell order: partners follow within about one cell layer)
-                if i < b * n // nb or i > reach[b]:
+                # buffer b holds forces only on particles reach[b, 0] .. reach[b, 1] (half
+                # list in cell order: partners follow within about one cell layer)
+                if i < reach[b, 0] or i > reach[b, 1]:
                     continue
                 fx += fbuf[b, i, 0]
                 fy += fbuf[b, i, 1]
@@ -354,111 +354,110 @@ def _body_closest(shape, half, rot, cen, px, py, pz):
 
 @njit(cache=True, fastmath=True, parallel=True)
 def body_forces(x, v, w, rad, fbuf, tbuf, bshape, bhalf, brot, bcen, bvel, bomega,
-                cand, ncand, bhist, bforce_chunks, k, gn, kt, gt, mu, dt, nchunks):
-    """Contacts between particles and rigid bodies.
+                cand, cand_body, ncand, bhist, bforce_chunks, k, gn, kt, gt, mu, dt, nchunks):
+    """Contacts between particles and rigid bodies, in one parallel pass.
 
-    ``cand[b, :ncand[b]]`` are the particles near body b (each at most once per body);
-    ``bhist[i, b]`` the tangential spring of particle i on body b. The force on particle i goes
-    into ``fbuf[0]``; ``bforce_chunks[c, b]`` gets (F_x, F_y, F_z, T_x, T_y, T_z) on body b from
-    chunk c's contacts (torque about the body centre). Bodies are processed one after another so
-    that a particle touching two bodies is never written by two threads at once.
+    ``cand[:ncand]`` / ``cand_body[:ncand]`` list the (particle, body) pairs that may touch
+    (a particle near two bodies appears twice); ``bhist[i, b]`` is the tangential spring of
+    particle i on body b. Chunk c adds the particle forces into its own buffer ``fbuf[c]`` (so a
+    particle touching two bodies is never written by two threads) and the reactions into
+    ``bforce_chunks[c, b]`` = (F_x, F_y, F_z, T_x, T_y, T_z) on body b, torque about its centre.
     """
     nbody = bshape.shape[0]
-    f = fbuf[0]
-    t = tbuf[0]
-    for b in range(nbody):
-        m = ncand[b]
-        for c in prange(nchunks):
+    m = ncand
+    for c in range(nchunks):
+        for b in range(nbody):
             for q in range(6):
                 bforce_chunks[c, b, q] = 0.0
-            lo = c * m // nchunks
-            hi = (c + 1) * m // nchunks
-            for a in range(lo, hi):
-                i = cand[b, a]
-                ri = rad[i]
-                qx, qy, qz, nx, ny, nz, d = _body_closest(
-                    bshape[b], bhalf[b], brot[b], bcen[b], x[i, 0], x[i, 1], x[i, 2])
-                delta = ri - d
-                if delta <= 0.0:
-                    if bhist[i, b, 0] != 0.0 or bhist[i, b, 1] != 0.0 or bhist[i, b, 2] != 0.0:
-                        bhist[i, b, 0] = 0.0
-                        bhist[i, b, 1] = 0.0
-                        bhist[i, b, 2] = 0.0
-                    continue
-                # body surface velocity at the contact point
-                arx = qx - bcen[b, 0]
-                ary = qy - bcen[b, 1]
-                arz = qz - bcen[b, 2]
-                ubx = bvel[b, 0] + bomega[b, 1] * arz - bomega[b, 2] * ary
-                uby = bvel[b, 1] + bomega[b, 2] * arx - bomega[b, 0] * arz
-                ubz = bvel[b, 2] + bomega[b, 0] * ary - bomega[b, 1] * arx
-                vrx = v[i, 0] - ubx
-                vry = v[i, 1] - uby
-                vrz = v[i, 2] - ubz
-                vn = vrx * nx + vry * ny + vrz * nz
-                sd = math.sqrt(delta)
-                fn = sd * (k * delta - gn * vn)
-                if fn < 0.0:
-                    fn = 0.0
-                # contact point q on the body surface: lever arm of the particle = d = r_i - delta
-                ai = ri - delta
-                wsx = ai * w[i, 0]
-                wsy = ai * w[i, 1]
-                wsz = ai * w[i, 2]
-                vtx = vrx - (wsy * nz - wsz * ny) - vn * nx
-                vty = vry - (wsz * nx - wsx * nz) - vn * ny
-                vtz = vrz - (wsx * ny - wsy * nx) - vn * nz
-                ftx, fty, ftz, hx, hy, hz = _tangential(
-                    bhist[i, b, 0], bhist[i, b, 1], bhist[i, b, 2], vtx, vty, vtz,
-                    nx, ny, nz, sd, fn, kt, gt, mu, dt)
-                bhist[i, b, 0] = hx
-                bhist[i, b, 1] = hy
-                bhist[i, b, 2] = hz
-                fx = fn * nx + ftx
-                fy = fn * ny + fty
-                fz = fn * nz + ftz
-                f[i, 0] += fx
-                f[i, 1] += fy
-                f[i, 2] += fz
-                cx = ny * ftz - nz * fty
-                cy = nz * ftx - nx * ftz
-                cz = nx * fty - ny * ftx
-                t[i, 0] -= ai * cx
-                t[i, 1] -= ai * cy
-                t[i, 2] -= ai * cz
-                # reaction on the body at the contact point q
-                bforce_chunks[c, b, 0] -= fx
-                bforce_chunks[c, b, 1] -= fy
-                bforce_chunks[c, b, 2] -= fz
-                bforce_chunks[c, b, 3] -= ary * fz - arz * fy
-                bforce_chunks[c, b, 4] -= arz * fx - arx * fz
-                bforce_chunks[c, b, 5] -= arx * fy - ary * fx
+    for c in prange(nchunks):
+        f = fbuf[c]
+        t = tbuf[c]
+        lo = c * m // nchunks
+        hi = (c + 1) * m // nchunks
+        for a in range(lo, hi):
+            i = cand[a]
+            b = cand_body[a]
+            ri = rad[i]
+            qx, qy, qz, nx, ny, nz, d = _body_closest(
+                bshape[b], bhalf[b], brot[b], bcen[b], x[i, 0], x[i, 1], x[i, 2])
+            delta = ri - d
+            if delta <= 0.0:
+                if bhist[i, b, 0] != 0.0 or bhist[i, b, 1] != 0.0 or bhist[i, b, 2] != 0.0:
+                    bhist[i, b, 0] = 0.0
+                    bhist[i, b, 1] = 0.0
+                    bhist[i, b, 2] = 0.0
+                continue
+            # body surface velocity at the contact point
+            arx = qx - bcen[b, 0]
+            ary = qy - bcen[b, 1]
+            arz = qz - bcen[b, 2]
+            ubx = bvel[b, 0] + bomega[b, 1] * arz - bomega[b, 2] * ary
+            uby = bvel[b, 1] + bomega[b, 2] * arx - bomega[b, 0] * arz
+            ubz = bvel[b, 2] + bomega[b, 0] * ary - bomega[b, 1] * arx
+            vrx = v[i, 0] - ubx
+            vry = v[i, 1] - uby
+            vrz = v[i, 2] - ubz
+            vn = vrx * nx + vry * ny + vrz * nz
+            sd = math.sqrt(delta)
+            fn = sd * (k * delta - gn * vn)
+            if fn < 0.0:
+                fn = 0.0
+            # contact point q on the body surface: lever arm of the particle = d = r_i - delta
+            ai = ri - delta
+            wsx = ai * w[i, 0]
+            wsy = ai * w[i, 1]
+            wsz = ai * w[i, 2]
+            vtx = vrx - (wsy * nz - wsz * ny) - vn * nx
+            vty = vry - (wsz * nx - wsx * nz) - vn * ny
+            vtz = vrz - (wsx * ny - wsy * nx) - vn * nz
+            ftx, fty, ftz, hx, hy, hz = _tangential(
+                bhist[i, b, 0], bhist[i, b, 1], bhist[i, b, 2], vtx, vty, vtz,
+                nx, ny, nz, sd, fn, kt, gt, mu, dt)
+            bhist[i, b, 0] = hx
+            bhist[i, b, 1] = hy
+            bhist[i, b, 2] = hz
+            fx = fn * nx + ftx
+            fy = fn * ny + fty
+            fz = fn * nz + ftz
+            f[i, 0] += fx
+            f[i, 1] += fy
+            f[i, 2] += fz
+            cx = ny * ftz - nz * fty
+            cy = nz * ftx - nx * ftz
+            cz = nx * fty - ny * ftx
+            t[i, 0] -= ai * cx
+            t[i, 1] -= ai * cy
+            t[i, 2] -= ai * cz
+            # reaction on the body at the contact point q
+            bforce_chunks[c, b, 0] -= fx
+            bforce_chunks[c, b, 1] -= fy
+            bforce_chunks[c, b, 2] -= fz
+            bforce_chunks[c, b, 3] -= ary * fz - arz * fy
+            bforce_chunks[c, b, 4] -= arz * fx - arx * fz
+            bforce_chunks[c, b, 5] -= arx * fy - ary * fx
 
 
 @njit(cache=True)
-def body_candidates(x, rad, bcen, breach, margin, cand, ncand):
-    """List the particles within ``breach[b] + r_i + margin`` of each body centre.
+def body_candidates(x, rad, bcen, breach, margin, cand, cand_body):
+    """List the (particle, body) pairs within ``breach[b] + r_i + margin`` of each body centre.
 
-    Returns False if a list overflowed ``cand.shape[1]`` (the caller grows it and retries).
+    Returns the number of pairs, or -1 if ``cand`` overflowed (the caller grows it and retries).
     """
     n = x.shape[0]
-    ok = True
+    m = 0
     for b in range(bcen.shape[0]):
-        m = 0
         for i in range(n):
             dx = x[i, 0] - bcen[b, 0]
             dy = x[i, 1] - bcen[b, 1]
             dz = x[i, 2] - bcen[b, 2]
             reach = breach[b] + rad[i] + margin
             if dx * dx + dy * dy + dz * dz < reach * reach:
-                if m < cand.shape[1]:
-                    cand[b, m] = i
+                if m >= cand.shape[0]:
+                    return -1
+                cand[m] = i
+                cand_body[m] = b
                 m += 1
-        if m > cand.shape[1]:
-            ok = False
-            m = cand.shape[1]
-        ncand[b] = m
-    return ok
+    return m
 
 
 # --------------------------------------------------------------------------------------------
@@ -606,7 +605,7 @@ def _rotate_body(rot, wx, wy, wz, dt):
 def advance(nsteps, x, v, w, rad, inv_m, inv_i, x_ref, nbr, nn, hist, fbuf, tbuf, whist,
             wall_lo, wall_hi, wall_on, wall_force, wall_force_sum,
             bshape, bhalf, brot, bcen, bvel, bomega, bfree, bmass, breach, bdisp,
-            cand, ncand, bhist, bforce_chunks, bforce, bforce_sum, btrace,
+            cand, cand_body, ncand, bhist, bforce_chunks, bforce, bforce_sum, btrace,
             g, k, gn, kt, gt, mu_pp, mu_pb, mu_pw, dt, skin, nchunks, max_disp2, reach):
     """Run up to ``nsteps`` steps; stop early when a list must be rebuilt.
 
@@ -622,7 +621,8 @@ def advance(nsteps, x, v, w, rad, inv_m, inv_i, x_ref, nbr, nn, hist, fbuf, tbuf
         pair_forces(x, v, w, rad, nbr, nn, hist, fbuf, tbuf, k, gn, kt, gt, mu_pp, dt, nchunks)
         if nbody > 0:
             body_forces(x, v, w, rad, fbuf, tbuf, bshape, bhalf, brot, bcen, bvel, bomega,
-                        cand, ncand, bhist, bforce_chunks, k, gn, kt, gt, mu_pb, dt, nchunks)
+                        cand, cand_body, ncand, bhist, bforce_chunks, k, gn, kt, gt, mu_pb, dt,
+                        nchunks)
             for b in range(nbody):
                 for q in range(6):
                     s = 0.0

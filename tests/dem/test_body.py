@@ -30,7 +30,7 @@ def test_newton_third_law_on_a_segment():
     fbuf = np.zeros_like(s.fbuf)
     tbuf = np.zeros_like(s.tbuf)
     K.body_forces(s.x, s.v, s.w, s.rad, fbuf, tbuf, s.bshape, s.bhalf, s.brot, s.bcen, s.bvel,
-                  s.bomega, s.cand, s.ncand, s.bhist.copy(), s.bforce_chunks, p.k, p.G_n, p.kt,
+                  s.bomega, s.cand, s.cand_body, s.ncand, s.bhist.copy(), s.bforce_chunks, p.k, p.G_n, p.kt,
                   p.G_t, p.mu_pb, p.dt, s.nchunks)
     body = s.bforce_chunks.sum(0)[0]
     on_particles = fbuf.sum((0, 1))
