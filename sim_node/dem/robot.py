@@ -37,8 +37,8 @@ from .params import DemParams
 
 log = logging.getLogger(__name__)
 
-#: DEM steps per chain update (1e-4 s at dt = 1e-5 s; the chain's contact period is ~7 ms).
-DEFAULT_COUPLING_STEPS = 10
+#: DEM steps per chain update (2e-4 s at dt = 1e-5 s; the chain's contact period is ~7 ms).
+DEFAULT_COUPLING_STEPS = 20
 #: Packing fraction of the 6.4 mm lattice the pour starts from, and of the settled bed (approx.).
 _LATTICE_PHI = math.pi / 6 * (0.00587 / LATTICE_SPACING) ** 3
 _SETTLED_PHI = 0.60
@@ -165,9 +165,10 @@ class DemRobot:
             jb[:, :, j] = (self.poses(beta=self.beta + db) - self.poses(beta=self.beta - db)) / (2 * eps)
         return jq, jb
 
-    def _momentum_matrices(self) -> tuple[np.ndarray, np.ndarray]:
+    def _momentum_matrices(self, jq=None, jb=None) -> tuple[np.ndarray, np.ndarray]:
         """A (3x3), B (3xN): [P_x, P_y, L_z] = A qdot + B betadot (about the world origin)."""
-        jq, jb = self._jacobians()
+        if jq is None:
+            jq, jb = self._jacobians()
         pose = self.poses()
         m = self.seg_mass[:, None]
         i = self.seg_inertia[:, None]
@@ -184,10 +185,11 @@ class DemRobot:
         """(n_seg, 3): vx, vy (m/s), heading rate (rad/s) of each segment centre."""
         return jq @ self.qdot + jb @ self.betadot
 
-    def _push_bodies(self) -> None:
+    def _push_bodies(self, jq=None, jb=None) -> None:
         """Give the DEM bodies the chain's current poses and velocities."""
         poses = self.poses()
-        jq, jb = self._jacobians()
+        if jq is None:
+            jq, jb = self._jacobians()
         vel = self._segment_velocities(jq, jb)
         s = self.system
         for k in range(self.n_seg):
@@ -237,14 +239,18 @@ class DemRobot:
         fx, fy = wrench[:, 0].sum(), wrench[:, 1].sum()
         lz = (pose[:, 0] * wrench[:, 1] - pose[:, 1] * wrench[:, 0] + wrench[:, 2]).sum()
         self.momentum = self.momentum + dt * np.array([fx, fy, lz])
-        # advance the configuration (midpoint in beta), then solve for qdot at the new one
-        a, b = self._momentum_matrices()
+        # predictor with the matrices of the current configuration (kept from the last interval),
+        # then solve for qdot at the new configuration (one Jacobian evaluation per interval)
+        if self._ab is None:
+            self._ab = self._momentum_matrices()
+        a, b = self._ab
         self.qdot = np.linalg.solve(a, self.momentum - b @ self.betadot)
         self.q = self.q + self.qdot * dt
         self.beta = new_beta
-        a, b = self._momentum_matrices()
+        jq, jb = self._jacobians()
+        self._ab = a, b = self._momentum_matrices(jq, jb)
         self.qdot = np.linalg.solve(a, self.momentum - b @ self.betadot)
-        self._push_bodies()
+        self._push_bodies(jq, jb)
         s.bforce_sum[:] = 0.0
         s.run(self.coupling_steps)
         self._steps_in_interval = self.coupling_steps
@@ -252,6 +258,7 @@ class DemRobot:
         self.t += dt
 
     _steps_in_interval = 0
+    _ab = None
 
     # ---------------------------------------------------------------- checkpoints
     def state(self) -> dict:

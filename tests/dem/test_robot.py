@@ -5,7 +5,8 @@ import numpy as np
 import pytest
 
 from sandswim_core.config import default_config
-from sim_node.dem.swim import simulate, prepare_robot_bed
+from sim_node.dem.robot import DEFAULT_COUPLING_STEPS
+from sim_node.dem.swim import prepare_robot_bed, simulate
 from sim_node.kernel import servo_step
 
 
@@ -35,8 +36,9 @@ def test_robot_follows_servo_model_and_feels_the_medium(small_cfg, small_bed, tm
     # joints: the reference servo model, integrated exactly over each coupling interval
     beta = 0.0
     srv = small_cfg.servo
-    for _ in range(300):  # 0.03 s of 1e-4 s intervals
-        beta = servo_step(beta, 0.4, 1e-4, srv.time_constant, srv.max_speed)
+    interval = DEFAULT_COUPLING_STEPS * 1e-5
+    for _ in range(int(round(0.03 / interval))):  # 0.03 s of coupling intervals
+        beta = servo_step(beta, 0.4, interval, srv.time_constant, srv.max_speed)
     assert res.joint_angle[-1, 0] == pytest.approx(beta, rel=1e-9)
     assert res.joint_angle[-1, 1] == pytest.approx(-beta, rel=1e-9)
     # the bending body pushes sand: nonzero torques, opposite on the two joints' loads
