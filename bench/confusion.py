@@ -7,7 +7,8 @@ wobble of the tracked markers, random amplitude and frequency), with random trac
 trip is covered by the tests) must name the effect (parameters within 20 %, joint exact), find
 nothing, or say "unexplained".
 
-    .venv/bin/python bench/confusion.py --per-class 3 --seed 1 [--markdown docs/diagnosis_table.md]
+    .venv/bin/python bench/confusion.py --per-class 3 --seed 1 [--magnitude small]
+        [--markdown table.md] [--jsonl cases.jsonl]
 
 Prints the table (rows: truth, columns: verdict) and the rates.
 """
@@ -26,22 +27,37 @@ CLASSES = ["none", "servo_speed_limit", "command_latency", "backlash", "joint_of
 NOISES = (0.0003, 0.0005, 0.001)
 
 
-def draw(cls: str, rng: np.random.Generator) -> tuple[dict, dict]:
+#: Magnitude ranges: "typical" (clearly above the noise) and "small" (near the detection limit).
+RANGES = {
+    "typical": {"max_speed": (3.5, 6.0), "delay": (0.02, 0.1), "width": (0.05, 0.2),
+                "offset": (0.05, 0.2), "force": (0.3, 2.0), "log_scale": (0.1, 0.5),
+                "camera": (0.015, 0.06), "wobble": (0.002, 0.006)},
+    "small": {"max_speed": (6.0, 7.2), "delay": (0.004, 0.02), "width": (0.01, 0.05),
+              "offset": (0.01, 0.05), "force": (0.03, 0.3), "log_scale": (0.02, 0.1),
+              "camera": (0.002, 0.015), "wobble": (0.0005, 0.0015)},
+}
+
+
+def draw(cls: str, rng: np.random.Generator, magnitude: str = "typical") -> tuple[dict, dict]:
     """(effect parameters, recording options) of one random case of class ``cls``."""
+    r = RANGES[magnitude]
+
+    def u(key):
+        return float(rng.uniform(*r[key]))
+
     if cls == "none":
         return {}, {}
     if cls.startswith("wobble"):
-        return {}, {"wobble_amplitude": float(rng.uniform(0.002, 0.006)),
+        return {}, {"wobble_amplitude": u("wobble"),
                     "wobble_frequency": float(rng.uniform(0.3, 0.6))}
     sgn = float(rng.choice([-1.0, 1.0]))
-    p = {"servo_speed_limit": lambda: {"max_speed": rng.uniform(3.5, 6.0)},
-         "command_latency": lambda: {"delay": rng.uniform(0.02, 0.1)},
-         "backlash": lambda: {"width": rng.uniform(0.05, 0.2)},
-         "joint_offset": lambda: {"joint": int(rng.integers(1, 7)),
-                                  "offset": sgn * rng.uniform(0.05, 0.2)},
-         "tether_drag": lambda: {"force": rng.uniform(0.3, 2.0)},
-         "friction_scale": lambda: {"scale": float(np.exp(sgn * rng.uniform(0.1, 0.5)))},
-         "camera_scale": lambda: {"scale": 1.0 + sgn * rng.uniform(0.015, 0.06)}}[cls]()
+    p = {"servo_speed_limit": lambda: {"max_speed": u("max_speed")},
+         "command_latency": lambda: {"delay": u("delay")},
+         "backlash": lambda: {"width": u("width")},
+         "joint_offset": lambda: {"joint": int(rng.integers(1, 7)), "offset": sgn * u("offset")},
+         "tether_drag": lambda: {"force": u("force")},
+         "friction_scale": lambda: {"scale": float(np.exp(sgn * u("log_scale")))},
+         "camera_scale": lambda: {"scale": 1.0 + sgn * u("camera")}}[cls]()
     return {k: (int(v) if k == "joint" else float(v)) for k, v in p.items()}, {}
 
 
@@ -69,6 +85,8 @@ def main() -> int:
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--per-class", type=int, default=3, help="random cases per class")
     ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--magnitude", choices=tuple(RANGES), default="typical",
+                    help="effect sizes: typical, or small (near the detection limit)")
     ap.add_argument("--markdown", default=None, help="also write the table as markdown here")
     ap.add_argument("--jsonl", default=None, help="append one JSON line per case here")
     args = ap.parse_args()
@@ -86,7 +104,7 @@ def main() -> int:
     cases = [(c, k) for k in range(args.per_class) for c in CLASSES]
     t_all = time.perf_counter()
     for cls, k in tqdm(cases, desc="cases"):
-        params, opts = draw(cls, rng)
+        params, opts = draw(cls, rng, args.magnitude)
         noise = float(rng.choice(NOISES))
         seed = int(rng.integers(1 << 30))
         fx = [effect(cls, **params)] if params else []
@@ -126,7 +144,8 @@ def main() -> int:
     unexpl = correct[CLASSES[-1]] / args.per_class
     wall = [r["wall_s"] for r in rows]
     summary = [
-        f"cases: {len(rows)} ({args.per_class} per class, seed {args.seed}); "
+        f"cases: {len(rows)} ({args.per_class} per class, seed {args.seed}, "
+        f"{args.magnitude} magnitudes); "
         f"diagnosis wall time per case: median {np.median(wall):.1f} s, max {max(wall):.1f} s; "
         f"whole run {time.perf_counter() - t_all:.0f} s",
         f"correct identification (effect named, parameters within 20 %, joint exact): "

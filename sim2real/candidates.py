@@ -648,7 +648,7 @@ def default_library(recordings: Sequence[Recording], exclude: Sequence[str] = ()
                                   neutral=0.0, prior_mean=0.0, prior_sd=1.0),
                         EXPLANATIONS["command_latency"], n_refine=8),
         EffectCandidate("backlash",
-                        ParamSpec("width", "rad", 0.0, 0.5, (0.05, 0.13, 0.27, 0.45),
+                        ParamSpec("width", "rad", 0.0, 0.5, (0.02, 0.05, 0.13, 0.27, 0.45),
                                   neutral=0.0, prior_mean=0.0, prior_sd=2.0),
                         EXPLANATIONS["backlash"]),
         JointOffsetCandidate(n, ParamSpec("offset", "rad", -0.5, 0.5, (-0.12, 0.12),

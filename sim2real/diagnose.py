@@ -14,7 +14,7 @@ leaves a significant residual, try two-effect compositions; (4) replay the selec
 the simulator (every effect simulated, no shortcut) and compare again.
 
 Selection rule (documented in docs/diagnosis.md):
-``heldout_after <= SELECT_RATIO * heldout_before``, the held-out *excess* over the noise cut to
+``heldout_after <= SELECT_RATIO * heldout_before`` (raw rms), the held-out *excess* over the noise cut to
 ``<= EXPLAINED_RATIO`` of the nominal model's, and ``bic_delta <= BIC_MIN``.
 """
 from __future__ import annotations
@@ -30,14 +30,14 @@ import numpy as np
 
 from .candidates import (Candidate, CompositeCandidate, EffectCandidate, Fit, Problem,
                          default_library)
-from .locate import (Location, RunComparison, compare_runs, excess, locate,
+from .locate import (Location, compare_runs, excess, locate,
                      mismatch_threshold)
 from .recording import Recording, RecordingError
 from .replay import POST_EFFECTS, Replayer
 
 log = logging.getLogger(__name__)
 
-SELECT_RATIO = 0.6
+SELECT_RATIO = 0.8
 EXPLAINED_RATIO = 0.3
 BIC_MIN = -10.0
 #: Physical (simulated) candidates refined after the quick screening fit.
