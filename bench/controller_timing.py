@@ -54,6 +54,10 @@ def main() -> int:
 
     from sandswim_ros.topics import JOINT_COMMANDS, qos_for
 
+    if args.realtime_priority > 1:
+        # The probe too, else it measures its own scheduling delays on the loaded machine.
+        from sandswim_core.realtime import set_realtime
+        set_realtime(args.realtime_priority - 1)
     rclpy.init()
     node = Node("timing_probe")
     recv_ns, stamp_ns = [], []

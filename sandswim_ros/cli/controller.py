@@ -30,7 +30,8 @@ def register(sub) -> None:
                    help="stop publishing after K frames and exit")
     p.add_argument("--use-sim-time", action="store_true", help="follow /clock")
     p.add_argument("--realtime-priority", type=int, default=0, metavar="P",
-                   help="SCHED_FIFO priority 1..99 for the frame thread (needs CAP_SYS_NICE; 0 = off)")
+                   help="SCHED_FIFO priority 1..99 for the process (frame thread and DDS threads; "
+                        "needs CAP_SYS_NICE, e.g. root or `setcap`; 0 = off)")
     p.set_defaults(func=run)
 
 
@@ -53,6 +54,12 @@ def run(args) -> int:
 
     # The frame thread must get the GIL back promptly when its deadline comes.
     sys.setswitchinterval(0.0005)
+    if args.realtime_priority > 0:
+        # Before rclpy.init, so Fast DDS's threads inherit it too: on a loaded machine the frame
+        # thread can otherwise wait for a preempted thread holding the GIL or a DDS lock.
+        from sandswim_core.realtime import set_realtime
+
+        set_realtime(args.realtime_priority)
     rclpy.init()
     node = ControllerNode(cfg, autostart=not args.no_autostart,
                           allow_saturation=args.allow_saturation,
