@@ -4,8 +4,8 @@ exact) and cut the held-out error at least in half; with no effect it must find 
 disturbance outside its library it must say "unexplained", not pick a wrong effect.
 
 Runs: 3 frequencies (1, 1.5, 2 Hz) x 3 cycles, 0.5 mm tracking noise. A representative subset
-runs by default (speed limit from ``sandswim sim-run`` bags, joint offset, one no-effect case,
-the unexplained case); set SANDSWIM_FULL_DIAGNOSIS=1 for every CONTRACT §8 effect, the second
+runs by default (speed limit from ``sandswim sim-run`` bags, one no-effect case, the
+unexplained case; plus the end-to-end video case in test_sim2real_end_to_end.py); set SANDSWIM_FULL_DIAGNOSIS=1 for every CONTRACT §8 effect, the second
 no-effect case and a two-effect composition (about 20 s each on an idle machine).
 """
 from __future__ import annotations
@@ -29,7 +29,8 @@ NOISE = 0.0005  # m, per coordinate
 EFFECT_CASES = [
     pytest.param("servo_speed_limit", {"max_speed": 4.6}, id="servo_speed_limit",
                  marks=full_only),
-    pytest.param("joint_offset", {"joint": 4, "offset": 0.12}, id="joint_offset"),
+    pytest.param("joint_offset", {"joint": 4, "offset": 0.12}, id="joint_offset",
+                 marks=full_only),
     pytest.param("command_latency", {"delay": 0.06}, id="command_latency", marks=full_only),
     pytest.param("backlash", {"width": 0.12}, id="backlash", marks=full_only),
     pytest.param("tether_drag", {"force": 1.0}, id="tether_drag", marks=full_only),
