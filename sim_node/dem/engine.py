@@ -161,7 +161,7 @@ class DemSystem:
     def _build_candidates(self) -> None:
         if len(self.bodies) == 0:
             return
-        margin = self.params.skin
+        margin = 2.0 * self.params.skin  # see kernels.advance: valid while a body moves < 1 skin
         while True:
             m = K.body_candidates(self.x, self.rad, self.bcen, self.breach, margin,
                                   self.cand, self.cand_body)

@@ -611,7 +611,7 @@ def advance(nsteps, x, v, w, rad, inv_m, inv_i, x_ref, nbr, nn, hist, fbuf, tbuf
 
     Returns (steps_done, reason): reason 0 = all steps done, 1 = a particle moved more than
     skin/2 since the neighbour list was built (rebuild everything), 2 = a body moved more than
-    skin/2 since its candidate list was built (rebuild the body lists).
+    one skin since its candidate list (margin 2 skins) was built (rebuild the body lists).
     ``bforce_sum``/``wall_force_sum`` accumulate the per-step forces (divide by the steps for
     the mean); ``btrace[s]`` (if long enough) receives body forces of step s.
     """
@@ -656,7 +656,10 @@ def advance(nsteps, x, v, w, rad, inv_m, inv_i, x_ref, nbr, nn, hist, fbuf, tbuf
                 dmax = max_disp2[c]
         if dmax > half_skin2:
             return step + 1, 1
+        # body lists are built with a margin of 2 skins: a particle moves at most one skin
+        # between two particle rebuilds (skin/2 before and after a body-list build), so a
+        # list stays valid while its body has moved less than one skin
         for b in range(nbody):
-            if math.sqrt(dmax) + bdisp[b] > 0.5 * skin:
+            if bdisp[b] > skin:
                 return step + 1, 2
     return nsteps, 0
