@@ -7,7 +7,9 @@ Target (issue 4): ``sim-run`` of the 7-segment robot at least 100x faster than r
 Measures (a) the physics alone (``simulate``), (b) a whole ``sim-run`` per frequency including
 the bag (rosbag2 MCAP, all topics at the camera rate), for the 7-segment robot and larger
 chains. Wall and process CPU time are both shown: on a shared, loaded machine the CPU figure is
-the one that says what the code costs. The numba compile is excluded (warm-up run first).
+the one that says what the code costs. The numba compile is excluded (warm-up run first); the
+first bag of a process also loads the ``rosbags`` type store and ROS message tables (~0.5 s once),
+shown separately ("first in process") and excluded from the steady-state sim-run figure.
 """
 from __future__ import annotations
 
@@ -56,8 +58,10 @@ def full_sim_run(cfg, freqs, cycles: int, bags: bool = True) -> dict:
         s = simulate_sweep(cfg, freqs, cycles=cycles, out=Path(tmp), bags=bags, progress=False)
         wall, cpu = time.perf_counter() - w0, time.process_time() - c0
     sim_t = sum(r["sim_time_s"] for r in s["runs"])
+    bag_wall = sum(r.get("bag_wall_time_s", 0.0) for r in s["runs"])
     return {"frequencies": freqs, "sim_time_s": sim_t, "wall_s": wall, "cpu_s": cpu,
             "x_realtime_wall": sim_t / wall, "x_realtime_cpu": sim_t / cpu,
+            "bag_wall_s": bag_wall, "bag_x_realtime_wall": sim_t / bag_wall if bag_wall else None,
             "physics_x_realtime_per_run": [r["realtime_factor"] for r in s["runs"]]}
 
 
@@ -74,10 +78,12 @@ def main() -> int:
             "motors": n - 1, "amplitude": amplitude_for_ratio(0.2, n - 1, 1.0)})
         warm_up(cfg)
         rows.append(physics_only(cfg, 1.0, args.cycles, repeat=1))
+    cold = full_sim_run(base, [0.25, 0.5, 0.75, 1.0], args.cycles)   # pays the one-time imports
     full = full_sim_run(base, [0.25, 0.5, 0.75, 1.0], args.cycles)
     nobags = full_sim_run(base, [0.25, 0.5, 0.75, 1.0], args.cycles, bags=False)
     out = {"host_cpus": os.cpu_count(), "load_average": os.getloadavg()[0],
-           "physics": rows, "sim_run_7_segments": full, "sim_run_7_segments_no_bags": nobags}
+           "physics": rows, "sim_run_7_segments": full,
+           "sim_run_7_segments_first_in_process": cold, "sim_run_7_segments_no_bags": nobags}
     if args.json:
         print(json.dumps(out, indent=2))
         return 0
@@ -90,7 +96,10 @@ def main() -> int:
               f"{r['evaluations_per_step']:>10.1f} {r['us_per_step_cpu']:>8.1f}")
     print(f"sim-run (7 segments, 0.25/0.5/0.75/1 Hz, {args.cycles} cycles, bags written): "
           f"{full['sim_time_s']:.1f} s simulated in {full['wall_s']:.2f} s wall "
-          f"({full['x_realtime_wall']:.0f}x real time; {full['x_realtime_cpu']:.0f}x per CPU second)")
+          f"({full['x_realtime_wall']:.0f}x real time; {full['x_realtime_cpu']:.0f}x per CPU second); "
+          f"bag writing alone {full['bag_wall_s']:.2f} s wall ({full['bag_x_realtime_wall']:.0f}x)")
+    print(f"  same, first in process (one-time rosbags/ROS imports): {cold['wall_s']:.2f} s wall "
+          f"({cold['x_realtime_wall']:.0f}x real time; {cold['x_realtime_cpu']:.0f}x per CPU second)")
     print(f"sim-run --no-bags (same runs, summary.json only): {nobags['sim_time_s']:.1f} s simulated "
           f"in {nobags['wall_s']:.2f} s wall ({nobags['x_realtime_wall']:.0f}x real time; "
           f"{nobags['x_realtime_cpu']:.0f}x per CPU second)")

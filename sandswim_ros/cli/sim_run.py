@@ -147,6 +147,10 @@ class _CdrLayout:
 
     def fill(self, stamps_ns, **values) -> list[bytes]:
         """One payload per stamp; ``values`` maps f64 field names to arrays (T,)."""
+        return [row.tobytes() for row in self.fill_array(stamps_ns, **values)]
+
+    def fill_array(self, stamps_ns, **values):
+        """Like :meth:`fill`, as one ``(T, size)`` uint8 array (for ``BagWriter.write_bulk``)."""
         import numpy as np
 
         ns = np.asarray(stamps_ns, dtype=np.int64)
@@ -160,7 +164,13 @@ class _CdrLayout:
             if name in values:
                 col = np.ascontiguousarray(values[name], dtype="<f8").reshape(-1)
                 out[:, off:off + 8] = col.view(np.uint8).reshape(-1, 8)
-        return [row.tobytes() for row in out]
+        return out
+
+
+def string_cdr(text: str) -> bytes:
+    """Exact CDR of a std_msgs/String (no rclpy needed: importing it costs ~0.3 s)."""
+    data = text.encode("utf-8") + b"\x00"
+    return b"\x00\x01\x00\x00" + len(data).to_bytes(4, "little") + data
 
 
 def _pose_fields(layout: _CdrLayout, prefix: str) -> None:
@@ -241,7 +251,6 @@ def write_sim_bag(path: Path, res, commands_t, commands, config_yaml: str) -> di
     /sim/segment_poses, /sim/joint_torques and /sim/body_pose. Returns ``{topic: count}``."""
     import numpy as np
 
-    from sandswim_ros import msgconv
     from sandswim_ros import topics as T
     from sandswim_ros.bag import BagWriter
 
@@ -253,35 +262,32 @@ def write_sim_bag(path: Path, res, commands_t, commands, config_yaml: str) -> di
     seg_cols = {}
     for i in range(pose.shape[1]):
         seg_cols.update(_pose_cols(f"{i}.", pose[:, i, 0], pose[:, i, 1], pose[:, i, 2]))
-    streams = [  # (topic, type, stamps, payloads)
-        (T.JOINT_COMMANDS, cmd_ns, joint_state_layout(names, False, False).fill(
+    streams = [  # (topic, stamps, payloads (T, size) uint8)
+        (T.JOINT_COMMANDS, cmd_ns, joint_state_layout(names, False, False).fill_array(
             cmd_ns, **_cols("position", np.asarray(commands)))),
-        (T.CLOCK, out_ns, clock_layout().fill(out_ns)),
-        (T.JOINT_STATES, out_ns, joint_state_layout(names, True, True).fill(
+        (T.CLOCK, out_ns, clock_layout().fill_array(out_ns)),
+        (T.JOINT_STATES, out_ns, joint_state_layout(names, True, True).fill_array(
             out_ns, **_cols("position", res.joint_angle), **_cols("velocity", res.joint_rate),
             **_cols("effort", res.torque))),
-        (T.TRACKING_HEAD, out_ns, point_stamped_layout().fill(
+        (T.TRACKING_HEAD, out_ns, point_stamped_layout().fill_array(
             out_ns, x=res.head_xy[:, 0], y=res.head_xy[:, 1], z=z)),
-        (T.TRACKING_TAIL, out_ns, point_stamped_layout().fill(
+        (T.TRACKING_TAIL, out_ns, point_stamped_layout().fill_array(
             out_ns, x=res.tail_xy[:, 0], y=res.tail_xy[:, 1], z=z)),
-        (T.SIM_SEGMENT_POSES, out_ns, pose_array_layout(pose.shape[1]).fill(out_ns, **seg_cols)),
-        (T.SIM_JOINT_TORQUES, out_ns, joint_state_layout(names, False, True).fill(
+        (T.SIM_SEGMENT_POSES, out_ns, pose_array_layout(pose.shape[1]).fill_array(
+            out_ns, **seg_cols)),
+        (T.SIM_JOINT_TORQUES, out_ns, joint_state_layout(names, False, True).fill_array(
             out_ns, **_cols("position", res.joint_angle), **_cols("effort", res.torque))),
-        (T.SIM_BODY_POSE, out_ns, pose_stamped_layout().fill(
+        (T.SIM_BODY_POSE, out_ns, pose_stamped_layout().fill_array(
             out_ns, **_pose_cols("", res.body_xy[:, 0], res.body_xy[:, 1], res.heading))),
     ]
-    # one time-ordered stream (stable: a command frame goes before a sample at the same time)
-    stamps = np.concatenate([s[1] for s in streams])
-    which = np.concatenate([np.full(s[1].size, k) for k, s in enumerate(streams)])
-    index = np.concatenate([np.arange(s[1].size) for s in streams])
-    order = np.lexsort((which, stamps))
     counts = {s[0]: int(s[1].size) for s in streams}
     with BagWriter(path) as w:
-        w.write(T.RUN_CONFIG, msgconv.string_msg(config_yaml), 0)
+        w.write_raw(T.RUN_CONFIG, T.TOPICS[T.RUN_CONFIG].type, string_cdr(config_yaml), 0)
         counts[T.RUN_CONFIG] = 1
-        for k in order:
-            topic, _, payloads = streams[which[k]]
-            w.write_raw(topic, T.TOPICS[topic].type, payloads[index[k]], int(stamps[k]))
+        # bulk path: written merged in time order at close (ties: in the order of `streams`,
+        # so a command frame goes before a sample at the same time)
+        for topic, stamps, payloads in streams:
+            w.write_bulk(topic, T.TOPICS[topic].type, payloads, stamps)
     return counts
 
 
