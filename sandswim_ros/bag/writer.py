@@ -8,8 +8,8 @@ such a file with its summary and index.
 
 Bulk path: :meth:`BagWriter.write_bulk` queues many fixed- or variable-size CDR messages of a
 topic at once; at the next flush/close they are encoded as MCAP records with numpy and cut into
-chunks by the same rules, giving the same file as writing them one by one (~30x less CPU per
-message). Queued messages are not crash safe until then.
+chunks by the same rules, giving the same file as writing them one by one (~2 us of CPU per
+message, compression included, against ~11 us). Queued messages are not crash safe until then.
 """
 from __future__ import annotations
 
