@@ -38,18 +38,32 @@ def principal_axes(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarr
     return centroid, axis, lateral
 
 
+def shape_amplitude_wavelengths(points: np.ndarray, periods: float) -> tuple[np.ndarray, np.ndarray]:
+    """A and lambda (m) of many shapes at once: ``points`` (..., M, 2) -> two arrays (...).
+
+    Same definition as :func:`shape_amplitude_wavelength`; the principal axis is the leading
+    eigenvector of each shape's 2 x 2 scatter matrix (what the SVD gives), batched.
+    """
+    points = np.asarray(points, dtype=float)
+    d = points - points.mean(axis=-2, keepdims=True)
+    scatter = np.einsum("...mi,...mj->...ij", d, d)
+    _, vecs = np.linalg.eigh(scatter)           # eigenvalues ascending: last column leads
+    axis = vecs[..., :, 1]
+    lateral = np.stack([-axis[..., 1], axis[..., 0]], axis=-1)
+    lon = np.einsum("...mi,...i->...m", d, axis)
+    lat = np.einsum("...mi,...i->...m", d, lateral)
+    amplitude = 0.5 * (lat.max(axis=-1) - lat.min(axis=-1))
+    wavelength = (lon.max(axis=-1) - lon.min(axis=-1)) / periods
+    return amplitude, wavelength
+
+
 def shape_amplitude_wavelength(points: np.ndarray, periods: float) -> tuple[float, float]:
     """A (half peak-to-peak lateral excursion) and lambda (extent along the axis / xi), m.
 
     CONTRACT §2: the principal axis of the points (joint and end points), not of the curve.
     """
-    c, axis, lateral = principal_axes(points)
-    d = points - c
-    lat = d @ lateral
-    lon = d @ axis
-    amplitude = 0.5 * (lat.max() - lat.min())
-    wavelength = (lon.max() - lon.min()) / periods
-    return float(amplitude), float(wavelength)
+    a, lam = shape_amplitude_wavelengths(points, periods)
+    return float(a), float(lam)
 
 
 def cycle_shape(points_over_cycle: np.ndarray, periods: float) -> dict[str, float]:
@@ -57,6 +71,6 @@ def cycle_shape(points_over_cycle: np.ndarray, periods: float) -> dict[str, floa
 
     ``ratio`` is the mean of the per-instant A/lambda (the CONTRACT §2 average over one cycle).
     """
-    vals = np.array([shape_amplitude_wavelength(p, periods) for p in points_over_cycle])
-    return {"amplitude": float(vals[:, 0].mean()), "wavelength": float(vals[:, 1].mean()),
-            "ratio": float((vals[:, 0] / vals[:, 1]).mean())}
+    a, lam = shape_amplitude_wavelengths(points_over_cycle, periods)
+    return {"amplitude": float(a.mean()), "wavelength": float(lam.mean()),
+            "ratio": float((a / lam).mean())}

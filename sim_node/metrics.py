@@ -12,7 +12,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from sandswim_core.errors import UserError
-from sandswim_core.kinematics import shape_amplitude_wavelength
+from sandswim_core.kinematics import cycle_shape
 
 from .simulate import SimResult
 
@@ -78,10 +78,7 @@ def shape_measures(seg_pose: np.ndarray, seg_len: float, periods: float, t: np.n
     want = SHAPE_SAMPLES_PER_CYCLE * win.cycles
     if idx.size > want:
         idx = idx[np.round(np.linspace(0, idx.size - 1, want, endpoint=False)).astype(int)]
-    pts = chain_points(seg_pose[idx], seg_len)
-    vals = np.array([shape_amplitude_wavelength(p, periods) for p in pts])
-    return {"amplitude": float(vals[:, 0].mean()), "wavelength": float(vals[:, 1].mean()),
-            "ratio": float((vals[:, 0] / vals[:, 1]).mean())}
+    return cycle_shape(chain_points(seg_pose[idx], seg_len), periods)
 
 
 def torque_amplitude(t: np.ndarray, torque: np.ndarray, win: Window) -> np.ndarray:
