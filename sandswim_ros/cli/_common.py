@@ -30,3 +30,11 @@ def add_config_arg(parser: argparse.ArgumentParser) -> None:
 
 def config_from_args(args: argparse.Namespace) -> RunConfig:
     return load_config(getattr(args, "config", None))
+
+
+def add_default_dds_arg(parser: argparse.ArgumentParser) -> None:
+    """``--default-dds``: opt out of the large-sample Fast DDS profile (record, play)."""
+    parser.add_argument("--default-dds", action="store_true",
+                        help="keep Fast DDS's built-in transports (default: a profile with 64 MB "
+                             "shared-memory segments so camera images are not fragmented; skipped "
+                             "when FASTRTPS_DEFAULT_PROFILES_FILE is set)")

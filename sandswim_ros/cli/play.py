@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import argparse
 
-from ._common import finite_float
+from ._common import add_default_dds_arg, finite_float
 
 DESCRIPTION = """\
 Republish the messages of IN.mcap with their recorded timing (log-time spacing / --rate) and the
@@ -33,10 +33,7 @@ def register(sub) -> None:
     p.add_argument("--wait-for-subscribers", type=finite_float, default=None, metavar="S",
                    help="wait up to S seconds until every topic has a subscriber (so nothing "
                         "is lost at the start)")
-    p.add_argument("--default-dds", action="store_true",
-                   help="keep Fast DDS's built-in transports (default: a profile with 64 MB "
-                        "shared-memory segments so camera images are not fragmented; skipped "
-                        "when FASTRTPS_DEFAULT_PROFILES_FILE is set)")
+    add_default_dds_arg(p)
     p.set_defaults(func=run)
 
 

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import argparse
 
-from ._common import finite_float
+from ._common import add_default_dds_arg, finite_float
 
 DESCRIPTION = """\
 Record live ROS 2 topics into OUT.mcap (rosbag2 layout, CONTRACT §4; readable by `ros2 bag` and
@@ -33,10 +33,7 @@ def register(sub) -> None:
                         "recorder is killed (0.05-10 s, default 0.5)")
     p.add_argument("--compression", choices=("zstd", "lz4", "none"), default="zstd",
                    help="chunk compression (default zstd; lz4 is faster for camera images)")
-    p.add_argument("--default-dds", action="store_true",
-                   help="keep Fast DDS's built-in transports (default: a profile with 64 MB "
-                        "shared-memory segments so camera images are not fragmented; skipped "
-                        "when FASTRTPS_DEFAULT_PROFILES_FILE is set)")
+    add_default_dds_arg(p)
     p.set_defaults(func=run)
 
 
