@@ -58,11 +58,17 @@ def test_run_sim_graph_swims_is_tracked_and_stops_on_ctrl_c(tmp_path, ros_env):
     r = BagReader(bag)
     body = np.array([[m.pose.position.x, m.pose.position.y] for _, m, _ in r.messages(["/sim/body_pose"])])
     assert body[-1, 0] - body[0, 0] > 0.1, f"robot swam only {body[-1, 0] - body[0, 0]:.3f} m"
-    head = np.array([m.point.x for _, m, _ in r.messages(["/tracking/head"])])
-    tail = np.array([m.point.x for _, m, _ in r.messages(["/tracking/tail"])])
-    assert np.all(head > tail), "head must lead the tail along +x"
+    def by_stamp(topic):
+        return {(m.header.stamp.sec, m.header.stamp.nanosec): m.point.x
+                for _, m, _ in r.messages([topic])}
+
+    head, tail = by_stamp("/tracking/head"), by_stamp("/tracking/tail")
+    both = sorted(set(head) & set(tail))  # frames where both markers were published
+    assert len(both) > 50, f"only {len(both)} frames with both markers tracked"
+    assert all(head[s] > tail[s] for s in both), "head must lead the tail along +x"
     # the tracked markers follow the simulated body: their midpoint stays within a body length
-    assert abs(0.5 * (head[-1] + tail[-1]) - body[-1, 0]) < 0.48
+    last = both[-1]
+    assert abs(0.5 * (head[last] + tail[last]) - body[-1, 0]) < 0.48
     logs = tmp_path / "run-logs"
     assert {p.name for p in logs.glob("*.log")} >= {"controller.log", "servo_bridge.log",
                                                   "sim_robot.log", "tracker.log", "recorder.log"}
