@@ -20,7 +20,9 @@ slews its phase so each frame leaves this long after its command arrived: a smal
 command latency instead of a random 0..20 ms one; 0 = free-running). On a loaded machine the period stays
 within a fraction of a millisecond only if every thread that can hold the GIL is real-time too
 (else the heartbeat waits for a preempted GIL holder): run the bridge's process under
-``chrt -f 50`` (see bench/bridge_timing.py for the figures).
+``chrt -f 50`` (see bench/bridge_timing.py for the figures). ``publish_joint_states``
+(default true): false when a simulated robot behind the serial link publishes ``/joint_states``
+itself (``sandswim run --robot sim``), so the topic has one source.
 """
 from __future__ import annotations
 
@@ -51,7 +53,7 @@ class ServoBridgeNode(Node):
                  failsafe: str = "hold", stale_after_s: float = 0.1, watchdog_ms: int = 100,
                  mcu_failsafe: str = "neutral", reply_timeout_s: float = 0.5,
                  reconnect_s: float = 0.5, realtime_priority: int = 0, lock_lead_us: int = 3000,
-                 **kwargs):
+                 publish_joint_states: bool = True, **kwargs):
         super().__init__("servo_bridge", **kwargs)
         p = {
             "port": self.declare_parameter("port", port).value,
@@ -73,6 +75,8 @@ class ServoBridgeNode(Node):
                 self, "lock_lead_us", int(lock_lead_us), 0, 15000,
                 "phase-lock the heartbeat to send each frame this long (us) after its command "
                 "arrives; 0 = free-running").value,
+            "publish_joint_states": self.declare_parameter(
+                "publish_joint_states", bool(publish_joint_states)).value,
         }
         for key in ("failsafe", "mcu_failsafe"):
             Failsafe.parse(p[key])          # ValueError naming the allowed values
@@ -85,7 +89,10 @@ class ServoBridgeNode(Node):
                                   watchdog_ms=p["watchdog_ms"], mcu_failsafe=p["mcu_failsafe"],
                                   reply_timeout_s=p["reply_timeout_s"])
         self.pub_frames = self.create_publisher(UInt16MultiArray, SERVO_FRAMES, qos_for(SERVO_FRAMES))
-        self.pub_states = self.create_publisher(JointState, JOINT_STATES, qos_for(JOINT_STATES))
+        # /joint_states belongs to the robot (CONTRACT §3): the bridge stands for the physical
+        # robot, but with a simulated robot behind the serial link the simulator publishes it.
+        self.pub_states = (self.create_publisher(JointState, JOINT_STATES, qos_for(JOINT_STATES))
+                           if p["publish_joint_states"] else None)
         self.create_subscription(JointState, JOINT_COMMANDS, self._on_command, qos_for(JOINT_COMMANDS))
         self.diag = Diagnostics(self, DIAG_NAME, hardware_id=p["port"])
         self._diag_lock = threading.Lock()
@@ -123,7 +130,8 @@ class ServoBridgeNode(Node):
             return
         now = self.get_clock().now().nanoseconds
         self.pub_frames.publish(uint16_array(res.pulses_us))
-        self.pub_states.publish(joint_state(self.names, res.angles_rad, now))
+        if self.pub_states is not None:
+            self.pub_states.publish(joint_state(self.names, res.angles_rad, now))
         level = self._level_now()[0]
         if level != self._last_level:
             self.publish_diagnostics()

@@ -31,6 +31,9 @@ def register(sub) -> None:
                    help="microcontroller watchdog (20-60000 ms, default 100)")
     p.add_argument("--realtime-priority", type=int, default=0, metavar="P",
                    help="SCHED_FIFO priority of the heartbeat thread (needs CAP_SYS_NICE; 0 = off)")
+    p.add_argument("--no-joint-states", action="store_true",
+                   help="do not publish /joint_states (a simulated robot behind the serial link "
+                        "publishes its own; `sandswim run --robot sim` sets this)")
     p.set_defaults(func=run)
 
 
@@ -49,7 +52,8 @@ def run(args) -> int:
         node = ServoBridgeNode(cfg, port=args.port, baud=args.baud, failsafe=args.failsafe,
                                stale_after_s=args.stale_after, watchdog_ms=args.watchdog_ms,
                                mcu_failsafe=args.mcu_failsafe,
-                               realtime_priority=args.realtime_priority)
+                               realtime_priority=args.realtime_priority,
+                               publish_joint_states=not args.no_joint_states)
     except ValueError as exc:  # a parameter out of its declared range
         rclpy.try_shutdown()
         raise UserError(str(exc)) from None

@@ -71,7 +71,9 @@ def build_nodes(args, cfg_path: str, workdir):
         else:
             sim_args += ["--input", "serial", "--serial-link", str(link)]
             nodes.append(NodeProcess("sim_robot", sim_args, ready=link.exists))
-            nodes.append(NodeProcess("servo_bridge", ["bridge", *cfg_args, "--port", str(link)]))
+            # the simulator is the robot here: it alone publishes /joint_states (CONTRACT §3)
+            nodes.append(NodeProcess("servo_bridge", ["bridge", *cfg_args, "--port", str(link),
+                                                      "--no-joint-states"]))
         listeners += 1
         if calibration:
             nodes[0].ready = (lambda c=Path(calibration), first=nodes[0].ready:

@@ -90,17 +90,21 @@ def _check_frames_follow_commands(frames: np.ndarray, expected: np.ndarray,
 
 
 @pytest.mark.ros
-@pytest.mark.xfail(strict=False, reason=(
-    "under investigation: passed in the full runs at 22:24 and 23:11 UTC on 2026-12-13, then "
-    "failed consistently from 23:40 on an idle host: the bridge heartbeat ticked only ~10 times "
-    "a second during the replay (42 ticks in 4 s) while tests/servo_bridge pass; see issue 3's note"))
-def test_live_bridge_replay_matches_recorded_frames(run, ros_context):
-    """`play` the recorded commands into a live bridge node (MCU emulator on a pty): the frames
-    it sends are the recorded config's pulses of the recorded commands, in order."""
+def test_live_bridge_replay_matches_recorded_frames(run, ros_env, ros_context, tmp_path):
+    """`play` the recorded commands into a live bridge node (its own process, as on a rig; the
+    MCU emulator on a pty in this one): the frames it sends are the recorded config's pulses of
+    the recorded commands, in order.
+
+    The bridge runs in a separate process on purpose: in one process with the player, the
+    collector and the emulator, its heartbeat thread competes for one GIL with four others, and
+    on a loaded 2-core machine it was starved for 100+ ms at a time (the MCU watchdog tripped).
+    """
+    import subprocess
+    import sys
     import threading
     import time
 
-    from rclpy.executors import MultiThreadedExecutor
+    from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
     from std_msgs.msg import UInt16MultiArray
 
@@ -108,25 +112,27 @@ def test_live_bridge_replay_matches_recorded_frames(run, ros_context):
     from sandswim_ros.bag.play import Player
     from servo_bridge.calibration import ServoCalibration
     from servo_bridge.emulator import McuEmulator
-    from servo_bridge.node import ServoBridgeNode
 
     cal = ServoCalibration.from_config(run.config)
     expected = np.array([cal.pulses(c).pulses_us for c in run.commands])
+    config_file = tmp_path / "run.yaml"
+    config_file.write_text(run.config.to_yaml())
     emu = McuEmulator(None, run.config)
     emu.start()
+    bridge = subprocess.Popen(
+        [str(Path(sys.executable).with_name("sandswim")), "bridge", "--config", str(config_file),
+         "--port", emu.path], env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+        text=True)
     got: list[np.ndarray] = []
     collector = Node("frames_collector", context=ros_context)
-    # A deep queue: the property is what the bridge sends, not whether this collector's executor
-    # keeps up on a shared machine (KEEP_LAST 10 dropped frames when it stalled).
+    # A deep queue: the property is what the bridge sends, not whether this collector keeps up.
     deep = T.qos_profile(T.QosSpec(depth=1000))
     collector.create_subscription(UInt16MultiArray, T.SERVO_FRAMES,
                                   lambda m: got.append(np.array(m.data, dtype=np.int64)), deep)
-    bridge = ServoBridgeNode(run.config, port=emu.path, context=ros_context)
     player_node = Node("golden_player", context=ros_context)
     reader = BagReader(CONTROLLER_BRIDGE)
-    executor = MultiThreadedExecutor(num_threads=2, context=ros_context)
+    executor = SingleThreadedExecutor(context=ros_context)
     executor.add_node(collector)
-    executor.add_node(bridge)
     spinning = threading.Event()
     spinning.set()
 
@@ -138,27 +144,38 @@ def test_live_bridge_replay_matches_recorded_frames(run, ros_context):
     thread.start()
     try:
         player = Player(player_node, reader, [T.JOINT_COMMANDS])
-        assert player.wait_for_subscribers(20)
-        deadline = time.monotonic() + 20
+        assert player.wait_for_subscribers(30), _process_output(bridge)
+        deadline = time.monotonic() + 30
         while collector.count_publishers(T.SERVO_FRAMES) < 1 and time.monotonic() < deadline:
             time.sleep(0.02)
-        time.sleep(0.3)  # let the collector's subscription match the bridge's publisher
+        time.sleep(0.5)  # let the bridge's publisher match the collector's subscription
         n_before = len(got)
         stats = player.play()
         player.wait_for_acks()
-        time.sleep(0.2)
+        time.sleep(0.3)
         frames = np.array(got[n_before:])
     finally:
         spinning.clear()
         thread.join(timeout=5)
-        bridge.heartbeat.stop()
-        for node in (collector, bridge, player_node):
+        bridge.terminate()
+        try:
+            bridge.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            bridge.kill()
+        for node in (collector, player_node):
             node.destroy_node()
         emu.close()
         reader.close()
     assert stats.messages == len(run.commands)
-    # live, on a shared machine, a stalled process can let the heartbeat skip more commands
-    _check_frames_follow_commands(frames, expected, coverage=0.5)
+    assert emu.core.status().crc_errors == 0
+    _check_frames_follow_commands(frames, expected)
+
+
+def _process_output(proc) -> str:
+    """What a child process printed, once it has ended (for assertion messages)."""
+    if proc.poll() is None:
+        return "(bridge still running)"
+    return proc.stdout.read()[-3000:]
 
 
 def _recorded_points(path: Path) -> dict[str, dict[int, tuple]]:

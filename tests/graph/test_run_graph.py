@@ -56,6 +56,10 @@ def test_run_sim_graph_swims_is_tracked_and_stops_on_ctrl_c(tmp_path, ros_env):
         assert reader.message_count == sum(c for _, c in topics.values())
 
     r = BagReader(bag)
+    # one source of /joint_states: the simulated robot (angles, rates, torques as effort); the
+    # bridge's "angles sent" would have no effort
+    efforts = [len(m.effort) for _, m, _ in r.messages(["/joint_states"])]
+    assert efforts and all(n == 6 for n in efforts), sorted(set(efforts))
     body = np.array([[m.pose.position.x, m.pose.position.y] for _, m, _ in r.messages(["/sim/body_pose"])])
     assert body[-1, 0] - body[0, 0] > 0.1, f"robot swam only {body[-1, 0] - body[0, 0]:.3f} m"
     def by_stamp(topic):
