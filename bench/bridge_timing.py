@@ -7,7 +7,7 @@ Eq. 3 wave, commanded from a separate 50 Hz thread as the controller would, to t
 in its own process on a pty (the emulator stands for the microcontroller; it time-stamps every
 FRAME it accepts). Busy-loop processes load every other core. Prints:
 
-* frame period at the sender (time between heartbeat writes) and at the receiver (time between
+* frame period at the sender (time between heartbeat writes, stamped right after each write) and at the receiver (time between
   FRAME arrivals at the emulator): p50 / p99 / max, and the p99 / max of |period - 20 ms|
   (target: p99 error < 0.5 ms);
 * command-to-bytes latency: from ``bridge.command()`` to the write of the FRAME carrying it.
@@ -19,7 +19,9 @@ FRAME it accepts). Busy-loop processes load every other core. Prints:
 * the bare pty transport's own jitter (``--floor-s``): a real-time writer and reader with no
   bridge at all. A pty delivers bytes through a kernel worker thread of normal priority, so on a
   heavily loaded machine the receiver side shows milliseconds of jitter that no sender can
-  remove; a pipe under the same load stays near 0.1 ms.
+  remove; a pipe under the same load stays near 0.1 ms. The floor's own writer is the
+  machine's scheduling floor: on a virtual machine the hypervisor takes the CPUs away for the
+  "steal" share (printed from /proc/stat), and then no guest priority keeps a 20 ms deadline.
 
 The heartbeat thread and the emulator run SCHED_FIFO (``--realtime-priority``, needs root or
 CAP_SYS_NICE), and so does every other thread of the bridge process: a real-time thread that
@@ -39,6 +41,23 @@ import time
 import numpy as np
 
 FRAME_NS = 20_000_000
+
+
+def cpu_steal() -> tuple[int, int]:
+    """(steal, total) jiffies of all CPUs from /proc/stat: a virtual machine's CPUs are taken
+    away by the hypervisor for the "steal" share, which no priority inside the guest can win
+    back (a thread due to run simply does not, for milliseconds)."""
+    try:
+        with open("/proc/stat") as fh:
+            fields = [int(v) for v in fh.readline().split()[1:]]
+    except (OSError, ValueError):
+        return 0, 0
+    return (fields[7] if len(fields) > 7 else 0), sum(fields[:8])
+
+
+def _steal_fraction(before: tuple[int, int], after: tuple[int, int]) -> float | None:
+    total = after[1] - before[1]
+    return (after[0] - before[0]) / total if total > 0 else None
 
 
 def _burn() -> None:  # pragma: no cover - a load generator
@@ -108,7 +127,9 @@ def transport_floor(seconds: float, priority: int, ctx) -> dict:
                          daemon=True)
     reader.start()
     set_realtime(priority)
+    steal0 = cpu_steal()
     t0 = time.monotonic_ns() + 100_000_000
+    written = np.zeros(n, dtype=np.int64)
     for k in range(n):
         deadline = t0 + k * FRAME_NS
         while deadline - time.monotonic_ns() > 300_000:
@@ -116,11 +137,13 @@ def transport_floor(seconds: float, priority: int, ctx) -> dict:
         while time.monotonic_ns() < deadline:
             pass
         os.write(slave, msg)
+        written[k] = time.monotonic_ns()
     ts = np.array(parent.recv(), dtype=np.int64)
     reader.join(timeout=5)
     os.close(master)
     os.close(slave)
-    return {"receiver": _period_stats(ts)}
+    return {"writer": _period_stats(written), "receiver": _period_stats(ts),
+            "cpu_steal_fraction": _steal_fraction(steal0, cpu_steal())}
 
 
 def _pct(a: np.ndarray) -> dict:
@@ -188,7 +211,7 @@ def main(argv=None) -> int:
     def on_tick(r) -> None:
         if r.sent:
             with lock:
-                writes.append(r.t_ns)
+                writes.append(r.sent_ns)
                 if r.latency_ns is not None:
                     latencies.append(r.latency_ns)
 
@@ -206,6 +229,7 @@ def main(argv=None) -> int:
             k += 1
 
     load_avg = os.getloadavg()
+    steal_start = cpu_steal()
     # Every thread of this process that can hold the GIL must be real-time too, or the heartbeat
     # waits for a preempted normal-priority GIL holder (priority inversion): set it on the main
     # thread before the others start, they inherit it.
@@ -224,6 +248,7 @@ def main(argv=None) -> int:
             bar.n = int(time.monotonic() - t_start)
             bar.refresh()
     hb.stop()
+    steal = _steal_fraction(steal_start, cpu_steal())
     stop.set()
     parent.send("stop")
     rx = parent.recv()
@@ -239,7 +264,7 @@ def main(argv=None) -> int:
         "duration_s": args.duration, "load_processes": n_load,
         "realtime_priority": args.realtime_priority if hb.realtime else 0,
         "lock_lead_us": args.lock_lead_us, "cpu_count": os.cpu_count(),
-        "loadavg_at_start": load_avg, "frames_sent": int(sent.size),
+        "loadavg_at_start": load_avg, "cpu_steal_fraction": steal, "frames_sent": int(sent.size),
         "frames_received": int(arrive.size), "heartbeat_overruns": hb.overruns,
         "sender": _period_stats(sent), "receiver": _period_stats(arrive),
         "command_to_bytes_ms": _pct(lat_ms), "pty_transport_floor": floor,
@@ -248,7 +273,8 @@ def main(argv=None) -> int:
     s, r = result["sender"], result["receiver"]
     print(f"bridge timing over a pty, {args.duration:g} s, {n_load} busy process(es), "
           f"heartbeat {'SCHED_FIFO ' + str(args.realtime_priority) if hb.realtime else 'normal priority'}, "
-          f"{os.cpu_count()} CPUs, load average at start {load_avg[0]:.2f}")
+          f"{os.cpu_count()} CPUs, load average at start {load_avg[0]:.2f}, "
+          f"CPU steal {'n/a' if steal is None else f'{100 * steal:.1f} %'} (hypervisor)")
     print(f"frames sent {sent.size}, received {arrive.size}, heartbeat overruns {hb.overruns}, "
           f"link errors {result['link_errors']}")
     for name, st in (("sender  ", s), ("receiver", r)):
@@ -258,9 +284,11 @@ def main(argv=None) -> int:
     c = result["command_to_bytes_ms"]
     print(f"command-to-bytes latency ms: p50 {c['p50']:.3f}  p99 {c['p99']:.3f}  max {c['max']:.3f}")
     if floor is not None:
-        e = floor["receiver"]["abs_error_ms"]
-        print(f"bare pty transport (real-time writer -> reader, {args.floor_s:g} s, same load): "
-              f"|period error| p99 {e['p99']:.3f}  max {e['max']:.3f} ms")
+        w, e = floor["writer"]["abs_error_ms"], floor["receiver"]["abs_error_ms"]
+        fs = floor["cpu_steal_fraction"]
+        print(f"bare pty transport (real-time C-speed writer -> reader, {args.floor_s:g} s, same load, "
+              f"CPU steal {'n/a' if fs is None else f'{100 * fs:.1f} %'}): |period error| writer "
+              f"p99 {w['p99']:.3f} max {w['max']:.3f} ms, reader p99 {e['p99']:.3f} max {e['max']:.3f} ms")
     ok_s = s["abs_error_ms"]["p99"] < 0.5
     ok_r = r["abs_error_ms"]["p99"] < 0.5
     print(f"target p99 period error < 0.5 ms: sender (bridge writes) "

@@ -63,6 +63,7 @@ class TickResult:
     new_command: bool                 # this FRAME carries a command not sent before
     latency_ns: int | None            # command() -> bytes written, for a new command
     seq: int | None
+    sent_ns: int | None = None        # clock right after the FRAME was written (None: not sent)
 
 
 @dataclass(frozen=True)
@@ -166,9 +167,13 @@ class ServoBridge:
         return "limp", None, False, None
 
     def tick(self, t_ns: int | None = None) -> TickResult:
-        """One heartbeat: (re)connect, read replies, send CONFIG if needed, send one FRAME."""
+        """One heartbeat: (re)connect, send CONFIG if needed, send one FRAME, read replies.
+
+        The FRAME goes out before the replies are read and decoded, so the variable work of
+        decoding does not sit between the deadline and the write (period jitter).
+        """
         t = self.clock() if t_ns is None else t_ns
-        self.poll(t)
+        is_open = self._connect()
         mode, pulses, new, cmd_ns = self._frame_now(t)
         if self.stale != (mode != "command"):
             if mode == "command":
@@ -177,8 +182,8 @@ class ServoBridge:
                 log.warning("no joint command for %.3f s: fail-safe %s",
                             self.stale_after_ns / 1e9, mode)
         self.mode, self.stale = mode, mode != "command"
-        sent, seq = False, None
-        if self.link is not None and self.link.is_open:
+        sent, seq, sent_ns = False, None, None
+        if is_open:
             if self._need_config and t - self._config_sent_ns >= CONFIG_RETRY_NS:
                 self.link.write(P.encode_message(self.config_msg, self._seq.next()))
                 self._config_sent_ns = t
@@ -186,33 +191,47 @@ class ServoBridge:
             wire = (P.encode_frame(seq, pulses) if pulses is not None
                     else P.encode_frame(seq, self.calibration.neutral_us, limp=True))
             sent = self.link.write(wire)
+            sent_ns = self.clock() if sent else None
         latency = None
         if sent:
             self.frames_sent += 1
             self._sends.append(t)
             if new and cmd_ns is not None:
-                latency = self.clock() - cmd_ns
+                latency = sent_ns - cmd_ns
         elif new:
             with self._lock:                 # not delivered: still new for the next tick
                 if self._cmd_ns == cmd_ns:
                     self._cmd_sent = False
+        self._read_replies(t)
         angles = self.calibration.angles(pulses) if pulses is not None else None
         return TickResult(t, sent, mode, None if pulses is None else pulses.copy(), angles,
-                          self.stale, new and sent, latency, seq if sent else None)
+                          self.stale, new and sent, latency, seq if sent else None, sent_ns)
 
     def poll(self, t_ns: int | None = None) -> list[P.StatusMsg]:
         """Reconnect if needed and read the STATUS replies that have arrived."""
-        t = self.clock() if t_ns is None else t_ns
+        self._connect()
+        return self._read_replies(self.clock() if t_ns is None else t_ns)
+
+    def _connect(self) -> bool:
+        """Open the link if it is closed (rate-limited by the link); True when it is open. A new
+        connection restarts the reply decoder and sends CONFIG again."""
         if self.link is None:
-            return []
+            return False
         is_open = self.link.ensure_open()
         if is_open and not self._was_open:
             self._decoder.reset()
             self._need_config = True
             self._config_sent_ns = -CONFIG_RETRY_NS
         self._was_open = is_open
+        return is_open
+
+    def _read_replies(self, t: int) -> list[P.StatusMsg]:
+        """Decode the STATUS replies waiting on the link; ``t`` (ns) is their arrival time."""
+        if self.link is None or not self.link.is_open:
+            self._was_open = False
+            return []
         replies = []
-        while is_open:
+        while True:
             data = self.link.read()
             if not data:
                 break

@@ -144,7 +144,8 @@ def test_bridge_host_failsafe_after_stale_commands():
         assert r.mode == failsafe
         assert (r.pulses_us is None) if expect is None else list(r.pulses_us) == [expect] * 6
         st = br.stats()
-        assert st.link_up and st.mcu.frames_ok == 10 and st.mcu.configured
+        # a tick reads the replies after its own FRAME went out: the last STATUS counts all 11
+        assert st.link_up and st.mcu.frames_ok == 11 == br.frames_sent and st.mcu.configured
         last = wire.core.latest_frame
         assert last.limp == (failsafe == "limp")
         t[0] = 0
