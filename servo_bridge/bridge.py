@@ -33,6 +33,7 @@ from . import protocol as P
 from .calibration import PulseResult, ServoCalibration
 from .cd4017 import CounterLayout
 from .link import SerialLink
+from .worker import Worker
 
 log = logging.getLogger(__name__)
 
@@ -315,20 +316,15 @@ class Heartbeat:
         self.spin_ns = int(spin_us) * 1000
         self.overruns = 0
         self.ticks = 0
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
+        self._worker = Worker(self._run, "servo-heartbeat")
+        self._stop = self._worker.stopping
 
     def start(self) -> "Heartbeat":
-        self._stop.clear()
-        self._thread = threading.Thread(target=self._run, name="servo-heartbeat", daemon=True)
-        self._thread.start()
+        self._worker.start()
         return self
 
     def stop(self) -> None:
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=2)
-            self._thread = None
+        self._worker.stop()
 
     def _run(self) -> None:
         self.realtime = set_realtime(self.realtime_priority)

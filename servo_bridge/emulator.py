@@ -31,6 +31,7 @@ import numpy as np
 from . import protocol as P
 from .calibration import ServoCalibration
 from .cd4017 import CounterLayout, FrameSchedule, frame_violation, schedule_frame
+from .worker import Worker
 
 log = logging.getLogger(__name__)
 
@@ -229,8 +230,8 @@ class McuEmulator:
         self.frame_ns = int(frame_ns)
         self.core = McuCore(boot_ns=clock())
         self._lock = threading.RLock()
-        self._thread: threading.Thread | None = None
-        self._stop = threading.Event()
+        self._worker = Worker(self.run, "mcu-emulator")
+        self._stop = self._worker.stopping
         self._fd: int | None = None
         self._slave_fd: int | None = None
         self.path: str | None = None
@@ -334,16 +335,11 @@ class McuEmulator:
     # -- the loop --------------------------------------------------------------------------
     def start(self) -> "McuEmulator":
         """Run the emulator in a background thread (reads the pty, periods every 20 ms)."""
-        self._stop.clear()
-        self._thread = threading.Thread(target=self.run, name="mcu-emulator", daemon=True)
-        self._thread.start()
+        self._worker.start()
         return self
 
     def stop(self) -> None:
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=2)
-            self._thread = None
+        self._worker.stop()
 
     def close(self) -> None:
         self.stop()
