@@ -31,6 +31,9 @@ log = logging.getLogger(__name__)
 INITIAL_MAX_NEIGHBOURS = 8
 #: Below this many particles the default is one thread.
 SERIAL_BELOW = 4000
+#: Force-loop chunks per thread (handed out dynamically: a thread that shares its core with
+#: another process takes fewer of them, instead of holding the whole step back).
+CHUNKS_PER_THREAD = 4
 
 
 class BedFileError(UserError):
@@ -86,7 +89,7 @@ class DemSystem:
         # small systems run on one thread: the per-step cost of waking threads would dominate
         self.threads = int(threads or (numba.config.NUMBA_NUM_THREADS if n >= SERIAL_BELOW else 1))
         numba.set_num_threads(self.threads)
-        self.nchunks = self.threads
+        self.nchunks = 1 if self.threads == 1 else CHUNKS_PER_THREAD * self.threads
         self.x = x.copy()
         self.v = np.zeros((n, 3)) if velocities is None else np.ascontiguousarray(velocities, float).copy()
         self.w = np.zeros((n, 3))
@@ -101,14 +104,11 @@ class DemSystem:
         self.nbr = np.zeros((n, INITIAL_MAX_NEIGHBOURS), np.int32)
         self.nn = np.zeros(n, np.int32)
         self.hist = np.zeros((n, INITIAL_MAX_NEIGHBOURS, 3))
-        self.fbuf = np.zeros((self.nchunks, n, 3))
-        self.tbuf = np.zeros((self.nchunks, n, 3))
-        self.max_disp2 = np.zeros(self.nchunks)
+        self._resize_particle_buffers()
         lx, ly = p.container
         self.wall_lo = np.array([0.0, 0.0, 0.0])
         self.wall_hi = np.array([lx, ly, 1e9])
         self.wall_on = np.array([walls, walls, walls, walls, walls, False])
-        self.wall_force = np.zeros((self.nchunks, 6))
         self.wall_force_sum = np.zeros(6)
         self.time = 0.0
         self.steps = 0
@@ -137,13 +137,12 @@ class DemSystem:
         self.bhist = np.zeros((n, max(nb, 1), 3))
         self.bforce = np.zeros((nb, 6))
         self.bforce_sum = np.zeros((nb, 6))
-        self.bforce_chunks = np.zeros((self.nchunks, max(nb, 1), 6))
+        self.bforce_chunks = np.zeros((self.threads, max(nb, 1), 6))
         self.cand = np.zeros(1024, np.int64)
         self.cand_body = np.zeros(1024, np.int64)
+        self.cand_f = np.zeros((1024, 6))
         self.ncand = 0
         self._build_candidates()
-        if hasattr(self, "reach"):
-            self._update_reach()
 
     def set_body_state(self, index: int, centre=None, rot=None, velocity=None, omega=None) -> None:
         """Set the pose/velocity of body ``index`` (prescribed motion from the multibody chain)."""
@@ -167,8 +166,10 @@ class DemSystem:
                                   self.cand, self.cand_body)
             if m >= 0:
                 break
-            self.cand = np.zeros(2 * len(self.cand), np.int64)
-            self.cand_body = np.zeros(2 * len(self.cand), np.int64)
+            size = 2 * len(self.cand)
+            self.cand = np.zeros(size, np.int64)
+            self.cand_body = np.zeros(size, np.int64)
+            self.cand_f = np.zeros((size, 6))
         self.ncand = int(m)
         self.bdisp[:] = 0.0
 
@@ -185,7 +186,12 @@ class DemSystem:
         while dims.prod() > 8 * max(len(self.x), 1) + 64:
             cell *= 1.25
             dims = np.maximum(1, np.floor((hi - lo) / cell).astype(np.int64))
-        order, cell_start = K.cell_sort(self.x, lo, cell, dims)
+        # cell order with the longest axis slowest: a particle's half-list partners then lie
+        # within one thin slab of cells after it (short force-loop halos, good locality)
+        fast, mid, slow = np.argsort(dims, kind="stable")
+        cstride = np.zeros(3, np.int64)
+        cstride[fast], cstride[mid], cstride[slow] = 1, dims[fast], dims[fast] * dims[mid]
+        order, cell_start = K.cell_sort(self.x, lo, cell, dims, cstride)
         inv_order = np.empty_like(order)
         inv_order[order] = np.arange(len(order))
         old_nbr, old_nn, old_hist = self.nbr, self.nn, self.hist
@@ -195,34 +201,45 @@ class DemSystem:
         while True:
             nbr = np.zeros((len(self.x), stride), np.int32)
             nn = np.zeros(len(self.x), np.int32)
-            most = K.build_half_list(self.x, self.rad, lo, cell, dims, cell_start, p.skin, nbr, nn)
+            most = K.build_half_list(self.x, self.rad, lo, cell, dims, cstride, cell_start, p.skin,
+                                     nbr, nn)
             if most <= stride:
                 break
             stride = int(most + 4)
         hist = np.zeros((len(self.x), stride, 3))
         K.transfer_history(order, inv_order, nbr, nn, hist, old_nbr, old_nn, old_hist)
         self.nbr, self.nn, self.hist = nbr, nn, hist
-        self._update_reach()
+        self._chunk_layout()
         self.x_ref = self.x.copy()
         self.rebuilds += 1
         self._build_candidates()
 
-    def _update_reach(self) -> None:
-        """Highest particle index each chunk's force buffer can touch (its own range, its
-        partners; every particle when there are bodies: body contacts go to any chunk)."""
+    def _resize_particle_buffers(self) -> None:
+        """(Re)allocate the per-particle force arrays after the particle count changed."""
         n = len(self.x)
-        self.reach = np.zeros((self.nchunks, 2), np.int64)
-        self.reach[:, 1] = n - 1
-        if len(self.bodies) > 0 or n == 0:
-            return
-        for c in range(self.nchunks):
-            lo, hi = c * n // self.nchunks, (c + 1) * n // self.nchunks
-            self.reach[c, 0] = lo
-            if hi > lo:
-                self.reach[c, 1] = max(hi - 1, int(np.max(self.nbr[lo:hi][self._mask(lo, hi)], initial=-1)))
+        self.f = np.zeros((n, 3))
+        self.t = np.zeros((n, 3))
+        self.cb = np.array([0, n], np.int64)
+        self.hoff = np.zeros(2, np.int64)
+        self.hf = np.zeros((0, 3))
+        self.ht = np.zeros((0, 3))
+        self.max_disp2 = np.zeros(self.nchunks)
+        self.wall_force = np.zeros((self.nchunks, 6))
 
-    def _mask(self, lo: int, hi: int) -> np.ndarray:
-        return np.arange(self.nbr.shape[1])[None, :] < self.nn[lo:hi, None]
+    def _chunk_layout(self) -> None:
+        """Force-loop chunks of the new list and their halos (see :mod:`.kernels`)."""
+        n = len(self.x)
+        nchunks = max(1, min(self.nchunks, n // 64))
+        if self.f.shape[0] != n:
+            self._resize_particle_buffers()
+        self.cb, self.hoff = K.chunk_layout(self.nbr, self.nn, nchunks)
+        size = int(self.hoff[-1])
+        if self.hf.shape[0] < size:  # halos are all zero between steps
+            self.hf = np.zeros((size, 3))
+            self.ht = np.zeros((size, 3))
+        if self.max_disp2.shape[0] != nchunks:
+            self.max_disp2 = np.zeros(nchunks)
+            self.wall_force = np.zeros((nchunks, 6))
 
     # ------------------------------------------------------------------ stepping
     def run(self, steps: int, progress: bool = False, trace: np.ndarray | None = None,
@@ -239,6 +256,21 @@ class DemSystem:
             bar = tqdm(total=steps, desc=desc, unit="step", smoothing=0.1)
         done = 0
         empty_trace = np.zeros((0, max(len(self.bodies), 1), 6))
+        numba.set_num_threads(self.threads)
+        # hand the force-loop chunks to the threads one at a time (dynamic load balance)
+        old_chunksize = numba.set_parallel_chunksize(1)
+        try:
+            self._run_loop(steps, bar, trace, empty_trace)
+        finally:
+            numba.set_parallel_chunksize(old_chunksize)
+        if bar is not None:
+            bar.close()
+        if not np.isfinite(self.x).all():
+            raise FloatingPointError("DEM state became non-finite (time step too long?)")
+
+    def _run_loop(self, steps, bar, trace, empty_trace) -> None:
+        p = self.params
+        done = 0
         while done < steps:
             chunk = steps - done
             if bar is not None:
@@ -246,13 +278,14 @@ class DemSystem:
             tr = empty_trace if trace is None else trace[done:]
             n_done, reason = K.advance(
                 chunk, self.x, self.v, self.w, self.rad, self.inv_m, self.inv_i, self.x_ref,
-                self.nbr, self.nn, self.hist, self.fbuf, self.tbuf, self.whist,
+                self.nbr, self.nn, self.hist, self.f, self.t, self.hf, self.ht, self.cb,
+                self.hoff, self.whist,
                 self.wall_lo, self.wall_hi, self.wall_on, self.wall_force, self.wall_force_sum,
                 self.bshape, self.bhalf, self.brot, self.bcen, self.bvel, self.bomega,
                 self.bfree, self.bmass, self.breach, self.bdisp,
-                self.cand, self.cand_body, self.ncand, self.bhist, self.bforce_chunks, self.bforce,
-                self.bforce_sum, tr, p.gravity, p.k, p.G_n, p.kt, p.G_t, p.mu_pp, p.mu_pb,
-                p.mu_pw, p.dt, p.skin, self.nchunks, self.max_disp2, self.reach)
+                self.cand, self.cand_body, self.ncand, self.cand_f, self.bhist,
+                self.bforce_chunks, self.bforce, self.bforce_sum, tr, p.gravity, p.k, p.G_n, p.kt,
+                p.G_t, p.mu_pp, p.mu_pb, p.mu_pw, p.dt, p.skin, self.max_disp2)
             done += n_done
             self.steps += n_done
             self.time += n_done * p.dt
@@ -264,10 +297,6 @@ class DemSystem:
                 self._build_candidates()
             if not np.isfinite(self.x[:8]).all():
                 raise FloatingPointError("DEM state became non-finite (time step too long?)")
-        if bar is not None:
-            bar.close()
-        if not np.isfinite(self.x).all():
-            raise FloatingPointError("DEM state became non-finite (time step too long?)")
 
     # ------------------------------------------------------------------ diagnostics
     @property

@@ -5,9 +5,14 @@ neighbour-list rebuild, so that neighbours sit close in memory). The neighbour l
 list with fixed stride: ``nbr[i, s]`` (s < ``nn[i]``) are the partners ``j > i`` within
 ``r_i + r_j + skin``; ``hist[i, s]`` is the tangential spring of that pair (the contact history).
 
-Race-free parallel force loop: the particles are split into ``nchunks`` contiguous chunks (one
-per thread); chunk ``c`` adds both sides of its pairs into its own buffer ``fbuf[c]``; the
-integrator sums the buffers (and clears them) in the same pass that moves the particles.
+Race-free parallel force loop with dynamic load balancing: the particles are split into
+``nchunks`` contiguous chunks (several per thread, handed out to the threads as they come free,
+so a core shared with another process does not hold the whole step back); chunk ``c`` =
+``cb[c] .. cb[c+1]-1`` adds both sides of its pairs into the shared force arrays ``f``/``t`` for
+partners inside its own range and into its private *halo* ``hf``/``ht`` (rows ``hoff[c] ..
+hoff[c+1]-1`` for particles ``cb[c+1] ..``) for partners beyond it (in cell order the partners
+of a half list follow within about one slab of cells). The integrator adds the halos into the
+particles they belong to (and clears them) in the same pass that moves the particles.
 
 Sign conventions: for a pair, ``n = (x_i - x_j)/|x_i - x_j|`` points from j to i; ``v_n =
 (v_i - v_j).n`` is the separation rate (negative while approaching), so the contract's law
@@ -61,14 +66,13 @@ def _tangential(hx, hy, hz, vtx, vty, vtz, nx, ny, nz, sd, fn, kt, gt, mu, dt):
 
 
 @njit(cache=True, fastmath=True, parallel=True)
-def pair_forces(x, v, w, rad, nbr, nn, hist, fbuf, tbuf, k, gn, kt, gt, mu, dt, nchunks):
-    """Particle-particle contact forces and torques into the per-chunk buffers."""
-    n = x.shape[0]
+def pair_forces(x, v, w, rad, nbr, nn, hist, f, t, hf, ht, cb, hoff, k, gn, kt, gt, mu, dt):
+    """Particle-particle contact forces and torques into ``f``/``t`` and the chunks' halos."""
+    nchunks = cb.shape[0] - 1
     for c in prange(nchunks):
-        lo = c * n // nchunks
-        hi = (c + 1) * n // nchunks
-        f = fbuf[c]
-        t = tbuf[c]
+        lo = cb[c]
+        hi = cb[c + 1]
+        ho = hoff[c] - hi  # halo row of partner j >= hi: ho + j
         for i in range(lo, hi):
             xi = x[i, 0]
             yi = x[i, 1]
@@ -131,9 +135,6 @@ def pair_forces(x, v, w, rad, nbr, nn, hist, fbuf, tbuf, k, gn, kt, gt, mu, dt, 
                 fxi += fx
                 fyi += fy
                 fzi += fz
-                f[j, 0] -= fx
-                f[j, 1] -= fy
-                f[j, 2] -= fz
                 # torques: contact point at -a_i n from i and +a_j n from j
                 cx = ny * ftz - nz * fty
                 cy = nz * ftx - nx * ftz
@@ -141,15 +142,49 @@ def pair_forces(x, v, w, rad, nbr, nn, hist, fbuf, tbuf, k, gn, kt, gt, mu, dt, 
                 txi -= ai * cx
                 tyi -= ai * cy
                 tzi -= ai * cz
-                t[j, 0] -= aj * cx
-                t[j, 1] -= aj * cy
-                t[j, 2] -= aj * cz
+                if j < hi:
+                    f[j, 0] -= fx
+                    f[j, 1] -= fy
+                    f[j, 2] -= fz
+                    t[j, 0] -= aj * cx
+                    t[j, 1] -= aj * cy
+                    t[j, 2] -= aj * cz
+                else:
+                    q = ho + j
+                    hf[q, 0] -= fx
+                    hf[q, 1] -= fy
+                    hf[q, 2] -= fz
+                    ht[q, 0] -= aj * cx
+                    ht[q, 1] -= aj * cy
+                    ht[q, 2] -= aj * cz
             f[i, 0] += fxi
             f[i, 1] += fyi
             f[i, 2] += fzi
             t[i, 0] += txi
             t[i, 1] += tyi
             t[i, 2] += tzi
+
+
+@njit(cache=True)
+def chunk_layout(nbr, nn, nchunks):
+    """Chunk bounds ``cb`` (nchunks+1) and halo offsets ``hoff`` (nchunks+1) for a half list.
+
+    Chunk c's halo covers particles ``cb[c+1] .. cb[c+1] + hoff[c+1]-hoff[c]-1``: those beyond
+    the chunk that its pairs touch.
+    """
+    n = nn.shape[0]
+    cb = np.empty(nchunks + 1, np.int64)
+    hoff = np.zeros(nchunks + 1, np.int64)
+    for c in range(nchunks + 1):
+        cb[c] = c * n // nchunks
+    for c in range(nchunks):
+        top = cb[c + 1] - 1
+        for i in range(cb[c], cb[c + 1]):
+            for s in range(nn[i]):
+                if nbr[i, s] > top:
+                    top = nbr[i, s]
+        hoff[c + 1] = hoff[c] + (top + 1 - cb[c + 1])
+    return cb, hoff
 
 
 @njit(cache=True, fastmath=True, inline="always")
@@ -185,46 +220,59 @@ def _wall_contact(i, wall, nx, ny, nz, delta, v, w, rad, whist, k, gn, kt, gt, m
 
 
 @njit(cache=True, fastmath=True, parallel=True)
-def integrate(x, v, w, rad, inv_m, inv_i, x_ref, fbuf, tbuf, whist, wall_lo, wall_hi, wall_on,
-              wall_force, g, k, gn, kt, gt, mu_w, dt, skin, nchunks, max_disp2, reach):
-    """Sum the force buffers, add walls and gravity, advance one step (symplectic Euler).
+def integrate(x, v, w, rad, inv_m, inv_i, x_ref, f, t, hf, ht, cb, hoff, whist, wall_lo, wall_hi,
+              wall_on, wall_force, g, k, gn, kt, gt, mu_w, dt, skin, max_disp2):
+    """Add the halos, walls and gravity to the forces, advance one step (symplectic Euler) and
+    clear the force arrays for the next step.
 
     ``max_disp2[c]`` gets chunk c's largest squared displacement since the last rebuild;
     ``wall_force[c, wall]`` the normal force (N) chunk c's particles put on each wall.
     Walls: 0 x-, 1 x+, 2 y-, 3 y+, 4 z- (floor), 5 z+ (lid); ``wall_on`` switches them.
     """
-    n = x.shape[0]
-    nb = fbuf.shape[0]
+    nchunks = cb.shape[0] - 1
     for c in prange(nchunks):
-        lo = c * n // nchunks
-        hi = (c + 1) * n // nchunks
+        lo = cb[c]
+        hi = cb[c + 1]
+        # halos of earlier chunks that reach into this one
+        for c2 in range(c):
+            h0 = cb[c2 + 1]
+            a = max(lo, h0)
+            b = min(hi, h0 + hoff[c2 + 1] - hoff[c2])
+            base = hoff[c2] - h0
+            for i in range(a, b):
+                q = base + i
+                f[i, 0] += hf[q, 0]
+                f[i, 1] += hf[q, 1]
+                f[i, 2] += hf[q, 2]
+                t[i, 0] += ht[q, 0]
+                t[i, 1] += ht[q, 1]
+                t[i, 2] += ht[q, 2]
+                hf[q, 0] = 0.0
+                hf[q, 1] = 0.0
+                hf[q, 2] = 0.0
+                ht[q, 0] = 0.0
+                ht[q, 1] = 0.0
+                ht[q, 2] = 0.0
         dmax = 0.0
-        for wl in range(6):
-            wall_force[c, wl] = 0.0
+        wf0 = 0.0
+        wf1 = 0.0
+        wf2 = 0.0
+        wf3 = 0.0
+        wf4 = 0.0
+        wf5 = 0.0
         for i in range(lo, hi):
-            fx = 0.0
-            fy = 0.0
-            fz = 0.0
-            tx = 0.0
-            ty = 0.0
-            tz = 0.0
-            for b in range(nb):
-                # buffer b holds forces only on particles reach[b, 0] .. reach[b, 1] (half
-                # list in cell order: partners follow within about one cell layer)
-                if i < reach[b, 0] or i > reach[b, 1]:
-                    continue
-                fx += fbuf[b, i, 0]
-                fy += fbuf[b, i, 1]
-                fz += fbuf[b, i, 2]
-                tx += tbuf[b, i, 0]
-                ty += tbuf[b, i, 1]
-                tz += tbuf[b, i, 2]
-                fbuf[b, i, 0] = 0.0
-                fbuf[b, i, 1] = 0.0
-                fbuf[b, i, 2] = 0.0
-                tbuf[b, i, 0] = 0.0
-                tbuf[b, i, 1] = 0.0
-                tbuf[b, i, 2] = 0.0
+            fx = f[i, 0]
+            fy = f[i, 1]
+            fz = f[i, 2]
+            tx = t[i, 0]
+            ty = t[i, 1]
+            tz = t[i, 2]
+            f[i, 0] = 0.0
+            f[i, 1] = 0.0
+            f[i, 2] = 0.0
+            t[i, 0] = 0.0
+            t[i, 1] = 0.0
+            t[i, 2] = 0.0
             ri = rad[i]
             # walls: only particles within a skin of a wall do the full check (which also
             # clears the history of walls they left; they cannot cross the band in one step)
@@ -258,7 +306,19 @@ def integrate(x, v, w, rad, inv_m, inv_i, x_ref, fbuf, tbuf, whist, wall_lo, wal
                             tx += wtx
                             ty += wty
                             tz += wtz
-                            wall_force[c, wl] += wfx * nx + wfy * ny + wfz * nz
+                            fnw = wfx * nx + wfy * ny + wfz * nz
+                            if wl == 0:
+                                wf0 += fnw
+                            elif wl == 1:
+                                wf1 += fnw
+                            elif wl == 2:
+                                wf2 += fnw
+                            elif wl == 3:
+                                wf3 += fnw
+                            elif wl == 4:
+                                wf4 += fnw
+                            else:
+                                wf5 += fnw
                         else:
                             whist[i, wl, 0] = 0.0
                             whist[i, wl, 1] = 0.0
@@ -280,6 +340,13 @@ def integrate(x, v, w, rad, inv_m, inv_i, x_ref, fbuf, tbuf, whist, wall_lo, wal
             d2 = ddx * ddx + ddy * ddy + ddz * ddz
             if d2 > dmax:
                 dmax = d2
+        # one write per chunk (rows of neighbouring chunks share cache lines)
+        wall_force[c, 0] = wf0
+        wall_force[c, 1] = wf1
+        wall_force[c, 2] = wf2
+        wall_force[c, 3] = wf3
+        wall_force[c, 4] = wf4
+        wall_force[c, 5] = wf5
         max_disp2[c] = dmax
 
 
@@ -353,15 +420,16 @@ def _body_closest(shape, half, rot, cen, px, py, pz):
 
 
 @njit(cache=True, fastmath=True, parallel=True)
-def body_forces(x, v, w, rad, fbuf, tbuf, bshape, bhalf, brot, bcen, bvel, bomega,
+def body_forces(x, v, w, rad, cand_f, bshape, bhalf, brot, bcen, bvel, bomega,
                 cand, cand_body, ncand, bhist, bforce_chunks, k, gn, kt, gt, mu, dt, nchunks):
     """Contacts between particles and rigid bodies, in one parallel pass.
 
     ``cand[:ncand]`` / ``cand_body[:ncand]`` list the (particle, body) pairs that may touch
     (a particle near two bodies appears twice); ``bhist[i, b]`` is the tangential spring of
-    particle i on body b. Chunk c adds the particle forces into its own buffer ``fbuf[c]`` (so a
-    particle touching two bodies is never written by two threads) and the reactions into
-    ``bforce_chunks[c, b]`` = (F_x, F_y, F_z, T_x, T_y, T_z) on body b, torque about its centre.
+    particle i on body b. The force and torque on the particle of pair a go to ``cand_f[a]``
+    = (F_x, F_y, F_z, T_x, T_y, T_z) (race-free; :func:`add_body_forces` adds them to the
+    particles), the reactions into ``bforce_chunks[c, b]`` (same layout, on body b, torque about
+    its centre) of chunk c.
     """
     nbody = bshape.shape[0]
     m = ncand
@@ -370,8 +438,6 @@ def body_forces(x, v, w, rad, fbuf, tbuf, bshape, bhalf, brot, bcen, bvel, bomeg
             for q in range(6):
                 bforce_chunks[c, b, q] = 0.0
     for c in prange(nchunks):
-        f = fbuf[c]
-        t = tbuf[c]
         lo = c * m // nchunks
         hi = (c + 1) * m // nchunks
         for a in range(lo, hi):
@@ -382,6 +448,8 @@ def body_forces(x, v, w, rad, fbuf, tbuf, bshape, bhalf, brot, bcen, bvel, bomeg
                 bshape[b], bhalf[b], brot[b], bcen[b], x[i, 0], x[i, 1], x[i, 2])
             delta = ri - d
             if delta <= 0.0:
+                for q in range(6):
+                    cand_f[a, q] = 0.0
                 if bhist[i, b, 0] != 0.0 or bhist[i, b, 1] != 0.0 or bhist[i, b, 2] != 0.0:
                     bhist[i, b, 0] = 0.0
                     bhist[i, b, 1] = 0.0
@@ -419,15 +487,15 @@ def body_forces(x, v, w, rad, fbuf, tbuf, bshape, bhalf, brot, bcen, bvel, bomeg
             fx = fn * nx + ftx
             fy = fn * ny + fty
             fz = fn * nz + ftz
-            f[i, 0] += fx
-            f[i, 1] += fy
-            f[i, 2] += fz
             cx = ny * ftz - nz * fty
             cy = nz * ftx - nx * ftz
             cz = nx * fty - ny * ftx
-            t[i, 0] -= ai * cx
-            t[i, 1] -= ai * cy
-            t[i, 2] -= ai * cz
+            cand_f[a, 0] = fx
+            cand_f[a, 1] = fy
+            cand_f[a, 2] = fz
+            cand_f[a, 3] = -ai * cx
+            cand_f[a, 4] = -ai * cy
+            cand_f[a, 5] = -ai * cz
             # reaction on the body at the contact point q
             bforce_chunks[c, b, 0] -= fx
             bforce_chunks[c, b, 1] -= fy
@@ -435,6 +503,19 @@ def body_forces(x, v, w, rad, fbuf, tbuf, bshape, bhalf, brot, bcen, bvel, bomeg
             bforce_chunks[c, b, 3] -= ary * fz - arz * fy
             bforce_chunks[c, b, 4] -= arz * fx - arx * fz
             bforce_chunks[c, b, 5] -= arx * fy - ary * fx
+
+
+@njit(cache=True)
+def add_body_forces(f, t, cand, cand_f, ncand):
+    """Add the particle side of the body contacts (``cand_f``) to the particles' forces."""
+    for a in range(ncand):
+        i = cand[a]
+        f[i, 0] += cand_f[a, 0]
+        f[i, 1] += cand_f[a, 1]
+        f[i, 2] += cand_f[a, 2]
+        t[i, 0] += cand_f[a, 3]
+        t[i, 1] += cand_f[a, 4]
+        t[i, 2] += cand_f[a, 5]
 
 
 @njit(cache=True)
@@ -464,11 +545,13 @@ def body_candidates(x, rad, bcen, breach, margin, cand, cand_body):
 # Neighbour list: cell grid, re-sort in cell order, half list, history transfer
 # --------------------------------------------------------------------------------------------
 @njit(cache=True)
-def cell_sort(x, origin, cell, dims):
-    """Counting sort of the particles by cell index (x fastest, then y, then z).
+def cell_sort(x, origin, cell, dims, cstride):
+    """Counting sort of the particles by cell index ``sum_a c_a * cstride[a]``.
 
-    Returns (order, cell_start): ``order[new] = old`` and particles of cell c (in the new
-    order) are ``cell_start[c] .. cell_start[c+1]-1``.
+    ``cstride`` puts the axes in order (the engine makes the longest axis the slowest: a half
+    list's partners then follow within one thin slab of cells). Returns (order, cell_start):
+    ``order[new] = old`` and particles of cell c (in the new order) are ``cell_start[c] ..
+    cell_start[c+1]-1``.
     """
     n = x.shape[0]
     ncell = dims[0] * dims[1] * dims[2]
@@ -478,7 +561,7 @@ def cell_sort(x, origin, cell, dims):
         cx = min(max(int((x[i, 0] - origin[0]) / cell), 0), dims[0] - 1)
         cy = min(max(int((x[i, 1] - origin[1]) / cell), 0), dims[1] - 1)
         cz = min(max(int((x[i, 2] - origin[2]) / cell), 0), dims[2] - 1)
-        c = (cz * dims[1] + cy) * dims[0] + cx
+        c = cx * cstride[0] + cy * cstride[1] + cz * cstride[2]
         key[i] = c
         count[c + 1] += 1
     for c in range(ncell):
@@ -494,7 +577,7 @@ def cell_sort(x, origin, cell, dims):
 
 
 @njit(cache=True, parallel=True)
-def build_half_list(x, rad, origin, cell, dims, cell_start, skin, nbr, nn):
+def build_half_list(x, rad, origin, cell, dims, cstride, cell_start, skin, nbr, nn):
     """Half neighbour list of sorted particles: partners j > i with |x_i - x_j| < r_i + r_j + skin.
 
     Returns the largest partner count seen (the caller grows ``nbr`` if it exceeds the stride).
@@ -519,10 +602,8 @@ def build_half_list(x, rad, origin, cell, dims, cell_start, skin, nbr, nn):
                     xx = cx + ddx
                     if xx < 0 or xx >= dims[0]:
                         continue
-                    c = (zz * dims[1] + yy) * dims[0] + xx
-                    for j in range(cell_start[c], cell_start[c + 1]):
-                        if j <= i:
-                            continue
+                    c = xx * cstride[0] + yy * cstride[1] + zz * cstride[2]
+                    for j in range(max(cell_start[c], i + 1), cell_start[c + 1]):
                         dx = x[i, 0] - x[j, 0]
                         dy = x[i, 1] - x[j, 1]
                         dz = x[i, 2] - x[j, 2]
@@ -602,11 +683,11 @@ def _rotate_body(rot, wx, wy, wz, dt):
 
 
 @njit(cache=True, fastmath=True)
-def advance(nsteps, x, v, w, rad, inv_m, inv_i, x_ref, nbr, nn, hist, fbuf, tbuf, whist,
-            wall_lo, wall_hi, wall_on, wall_force, wall_force_sum,
+def advance(nsteps, x, v, w, rad, inv_m, inv_i, x_ref, nbr, nn, hist, f, t, hf, ht, cb, hoff,
+            whist, wall_lo, wall_hi, wall_on, wall_force, wall_force_sum,
             bshape, bhalf, brot, bcen, bvel, bomega, bfree, bmass, breach, bdisp,
-            cand, cand_body, ncand, bhist, bforce_chunks, bforce, bforce_sum, btrace,
-            g, k, gn, kt, gt, mu_pp, mu_pb, mu_pw, dt, skin, nchunks, max_disp2, reach):
+            cand, cand_body, ncand, cand_f, bhist, bforce_chunks, bforce, bforce_sum, btrace,
+            g, k, gn, kt, gt, mu_pp, mu_pb, mu_pw, dt, skin, max_disp2):
     """Run up to ``nsteps`` steps; stop early when a list must be rebuilt.
 
     Returns (steps_done, reason): reason 0 = all steps done, 1 = a particle moved more than
@@ -616,17 +697,20 @@ def advance(nsteps, x, v, w, rad, inv_m, inv_i, x_ref, nbr, nn, hist, fbuf, tbuf
     the mean); ``btrace[s]`` (if long enough) receives body forces of step s.
     """
     nbody = bshape.shape[0]
+    nbc = bforce_chunks.shape[0]
+    nchunks = cb.shape[0] - 1
     half_skin2 = 0.25 * skin * skin
     for step in range(nsteps):
-        pair_forces(x, v, w, rad, nbr, nn, hist, fbuf, tbuf, k, gn, kt, gt, mu_pp, dt, nchunks)
+        pair_forces(x, v, w, rad, nbr, nn, hist, f, t, hf, ht, cb, hoff, k, gn, kt, gt, mu_pp, dt)
         if nbody > 0:
-            body_forces(x, v, w, rad, fbuf, tbuf, bshape, bhalf, brot, bcen, bvel, bomega,
+            body_forces(x, v, w, rad, cand_f, bshape, bhalf, brot, bcen, bvel, bomega,
                         cand, cand_body, ncand, bhist, bforce_chunks, k, gn, kt, gt, mu_pb, dt,
-                        nchunks)
+                        nbc)
+            add_body_forces(f, t, cand, cand_f, ncand)
             for b in range(nbody):
                 for q in range(6):
                     s = 0.0
-                    for c in range(nchunks):
+                    for c in range(nbc):
                         s += bforce_chunks[c, b, q]
                     bforce[b, q] = s
                     bforce_sum[b, q] += s
@@ -643,8 +727,8 @@ def advance(nsteps, x, v, w, rad, inv_m, inv_i, x_ref, nbr, nn, hist, fbuf, tbuf
                 sp = math.sqrt(bvel[b, 0] ** 2 + bvel[b, 1] ** 2 + bvel[b, 2] ** 2)
                 om = math.sqrt(bomega[b, 0] ** 2 + bomega[b, 1] ** 2 + bomega[b, 2] ** 2)
                 bdisp[b] += (sp + om * breach[b]) * dt
-        integrate(x, v, w, rad, inv_m, inv_i, x_ref, fbuf, tbuf, whist, wall_lo, wall_hi,
-                  wall_on, wall_force, g, k, gn, kt, gt, mu_pw, dt, skin, nchunks, max_disp2, reach)
+        integrate(x, v, w, rad, inv_m, inv_i, x_ref, f, t, hf, ht, cb, hoff, whist, wall_lo,
+                  wall_hi, wall_on, wall_force, g, k, gn, kt, gt, mu_pw, dt, skin, max_disp2)
         for wl in range(6):
             s = 0.0
             for c in range(nchunks):

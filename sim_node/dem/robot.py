@@ -82,8 +82,7 @@ def _keep_particles(system: DemSystem, keep: np.ndarray) -> None:
     system.nbr = np.zeros((n, system.nbr.shape[1]), np.int32)
     system.nn = np.zeros(n, np.int32)
     system.hist = np.zeros((n, system.nbr.shape[1], 3))
-    system.fbuf = np.zeros((system.nchunks, n, 3))
-    system.tbuf = np.zeros((system.nchunks, n, 3))
+    system._resize_particle_buffers()
     system.rebuild()
 
 

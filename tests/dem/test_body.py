@@ -27,18 +27,18 @@ def test_newton_third_law_on_a_segment():
     s = _bed_with_block()
     p = s.params
     s.run(200)  # the segment ploughs into the bed
-    fbuf = np.zeros_like(s.fbuf)
-    tbuf = np.zeros_like(s.tbuf)
-    K.body_forces(s.x, s.v, s.w, s.rad, fbuf, tbuf, s.bshape, s.bhalf, s.brot, s.bcen, s.bvel,
+    cand_f = np.zeros_like(s.cand_f)
+    K.body_forces(s.x, s.v, s.w, s.rad, cand_f, s.bshape, s.bhalf, s.brot, s.bcen, s.bvel,
                   s.bomega, s.cand, s.cand_body, s.ncand, s.bhist.copy(), s.bforce_chunks, p.k, p.G_n, p.kt,
-                  p.G_t, p.mu_pb, p.dt, s.nchunks)
+                  p.G_t, p.mu_pb, p.dt, s.bforce_chunks.shape[0])
+    f_i = np.zeros_like(s.x)
+    t_i = np.zeros_like(s.x)
+    K.add_body_forces(f_i, t_i, s.cand, cand_f, s.ncand)
     body = s.bforce_chunks.sum(0)[0]
-    on_particles = fbuf.sum((0, 1))
+    on_particles = f_i.sum(0)
     assert np.abs(body[:3]).max() > 0.05  # N: really in contact
     np.testing.assert_allclose(body[:3], -on_particles, rtol=1e-10, atol=1e-12)
     # angular momentum balance about the body centre: sum (x_i - c) x F_i + T_i = -T_body
-    f_i = fbuf.sum(0)
-    t_i = tbuf.sum(0)
     moment = np.cross(s.x - s.bcen[0], f_i).sum(0) + t_i.sum(0)
     np.testing.assert_allclose(body[3:], -moment, rtol=1e-8, atol=1e-10)
 
