@@ -267,6 +267,7 @@ class Candidate:
     params: tuple = ()
     explanation: str = ""
     joint_specific: bool = False
+    refine: bool = True
 
     def fit(self, problem: Problem) -> Fit:  # pragma: no cover - interface
         raise NotImplementedError
@@ -296,13 +297,15 @@ class EffectCandidate(Candidate):
     """One sim_node effect with one free parameter ``spec`` (others fixed by ``fixed``)."""
 
     def __init__(self, name: str, spec: ParamSpec, explanation: str = "",
-                 fixed: dict | None = None, n_refine: int = 4):
+                 fixed: dict | None = None, n_refine: int = 4, refine: bool = True):
         self.name = name
         self.spec = spec
         self.params = (spec,)
         self.fixed = dict(fixed or {})
         self.explanation = explanation
         self.n_refine = n_refine
+        #: False: fitted on its grid only (never refined, never composed); see torque_limit
+        self.refine = refine
 
     def make(self, value: float) -> list[Effect]:
         if self.spec.neutral is not None and value == self.spec.neutral:
@@ -314,8 +317,10 @@ class EffectCandidate(Candidate):
         """Fit on all runs (``base``: effects held fixed underneath; ``around``: start value,
         then a local grid is searched instead of the coarse one; ``n_refine``: parabolic
         refinement steps, 0 for a quick grid-only screening fit)."""
+        n_refine = self.n_refine if n_refine is None else n_refine
         hist = search_1d(problem, self.spec, lambda v: list(base) + self.make(v),
-                         n_refine=self.n_refine if n_refine is None else n_refine, around=around)
+                         n_refine=n_refine if self.refine else 0,
+                         around=around if self.refine else None)
         return fit_from_history(self.name, self.spec, hist, problem,
                                 lambda v: list(base) + self.make(v), prefix=self.name)
 
@@ -667,10 +672,15 @@ def default_library(recordings: Sequence[Recording], exclude: Sequence[str] = ()
                                   tuple(np.round(np.linspace(0.8, 1.25, 46), 4)),
                                   neutral=1.0, prior_mean=1.0, prior_sd=1.0),
                         EXPLANATIONS["camera_scale"], n_refine=8),
+        # Screening grid only, not refined and not composed: sim_node's torque limit does not
+        # hold the motors at the limit yet (torques above it are simulated) and its effect is
+        # not smooth in max_torque, so a local refinement chases noise; limits far below the
+        # robot's torque demand (about 0.6 N m peak for the default robot) stall the body and
+        # cost 10-50x a nominal replay. Revisit when the simulator's torque limit is fixed.
         EffectCandidate("torque_limit",
-                        ParamSpec("max_torque", "N m", 0.05, 3.0, (0.15, 0.3, 0.5, 0.8),
+                        ParamSpec("max_torque", "N m", 0.05, 3.0, (0.25, 0.4, 0.6),
                                   neutral=None, log=True, prior_mean=3.0, prior_sd=3.0),
-                        EXPLANATIONS["torque_limit"]),
+                        EXPLANATIONS["torque_limit"], refine=False),
     ]
     for c in lib:
         c.spec = _within_simulator_bounds(c.name, c.spec)

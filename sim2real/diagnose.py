@@ -147,7 +147,7 @@ def diagnose(recordings: Sequence[Recording], library: Sequence[Candidate] | Non
         for c in lib:
             tell(f"fit {c.name} (screening)")
             fits[c.name] = c.score(problem, c.fit(problem, n_refine=0))
-        physical = [c for c in lib if c.name not in POST_EFFECTS]
+        physical = [c for c in lib if c.name not in POST_EFFECTS and c.refine]
         top = sorted(physical, key=lambda c: fits[c.name].chi2)[:REFINE_TOP if significant else 1]
         for c in [c for c in lib if c.name in POST_EFFECTS] + top:
             tell(f"fit {c.name}")
@@ -207,7 +207,8 @@ def diagnose(recordings: Sequence[Recording], library: Sequence[Candidate] | Non
                    list(problem.sigma), problem, notes=notes)
     dx.explanation = explain(dx, cands)
     dx.timings = {"compare_s": t_cmp - t0, "fit_s": t_fit - t_cmp,
-                  "total_s": time.perf_counter() - t0, "simulations": problem.replayer.n_sims, "workers": workers,
+                  "total_s": time.perf_counter() - t0, "simulations": problem.replayer.n_sims,
+                  "cached_runs": problem.replayer.n_shared, "workers": workers,
                   "simulation_s": problem.replayer.sim_wall_s}
     log.info("diagnosis: %s in %.1f s (%d simulations)", dx.report_dict()["selected"],
              dx.timings["total_s"], problem.replayer.n_sims)
@@ -227,7 +228,7 @@ def _best_composition(problem: Problem, lib, cands: dict, base: Fit, noise: floa
     base_fx = [e for e in base.effects if e.name == base.name]
     partners = []
     for c in lib:
-        if c.name == base.name:
+        if c.name == base.name or not c.refine:
             continue
         tell(f"screen {c.name} on top of {base.name}")
         if isinstance(c, EffectCandidate):

@@ -14,13 +14,23 @@ same effects) and aligns the prediction to the measurement:
 * :func:`rigid_align`: the real robot is placed by hand, so each run's prediction is moved by
   the rigid motion (rotation + translation in the plane) that best fits the measured markers
   before residuals are taken. The physics is invariant under it (no walls are modelled).
+* Simulations are deterministic functions of (run configuration, commands, effects, physics,
+  step, end time), so finished RFT runs are also kept in a process-wide cache keyed by that
+  content (:data:`SHARED_CACHE_SIZE` runs, least recently used dropped first): diagnoses of runs
+  with the same commands (the same robot and wave at the same frequencies, diagnosed again with
+  other measurements: repeated diagnoses, tests, ``bench/confusion.py``) reuse the nominal
+  replays and the screening grid instead of simulating them again. The measured tracks are not
+  part of the key (a replay does not depend on them). ``SANDSWIM_DIAGNOSE_CACHE=0`` turns it off.
 
 Times s, lengths m.
 """
 from __future__ import annotations
 
+import hashlib
 import math
+import os
 import time
+from collections import OrderedDict
 from dataclasses import dataclass
 from typing import Iterable, Sequence
 
@@ -40,6 +50,33 @@ FIT_DT = 0.002
 OUTPUT_DT = 0.005
 #: Effects applied to a cached run instead of being simulated (see module docstring).
 POST_EFFECTS = ("command_latency", "camera_scale")
+#: Finished runs kept process-wide (about 30 kB each for a 3.5 s run at OUTPUT_DT).
+SHARED_CACHE_SIZE = 4096
+_SHARED: "OrderedDict[tuple, _Raw]" = OrderedDict()
+
+
+def shared_cache_enabled() -> bool:
+    """The process-wide replay cache is on unless ``SANDSWIM_DIAGNOSE_CACHE=0``."""
+    return os.environ.get("SANDSWIM_DIAGNOSE_CACHE", "1").strip() not in ("0", "no", "off")
+
+
+def clear_shared_cache() -> None:
+    """Forget every run in the process-wide replay cache."""
+    _SHARED.clear()
+
+
+def _shared_get(key: tuple):
+    hit = _SHARED.get(key)
+    if hit is not None:
+        _SHARED.move_to_end(key)
+    return hit
+
+
+def _shared_put(key: tuple, raw) -> None:
+    _SHARED[key] = raw
+    _SHARED.move_to_end(key)
+    while len(_SHARED) > SHARED_CACHE_SIZE:
+        _SHARED.popitem(last=False)
 
 
 def effect_key(effects: Iterable[Effect]) -> tuple:
@@ -61,6 +98,10 @@ class _Raw:
     head: np.ndarray
     tail: np.ndarray
 
+    def __post_init__(self):
+        for a in (self.t, self.head, self.tail):   # shared between replayers: never mutated
+            a.flags.writeable = False
+
 
 def _run_job(job: tuple) -> tuple:
     """Simulate one run (module-level so worker processes can run it): returns sample times,
@@ -77,20 +118,56 @@ class Replayer:
     """Simulates recordings' commands under effects, with a cache.
 
     ``recordings``: the runs; ``dt`` integration step (s); ``physics`` "rft" or "dem";
-    ``sim_options``: extra keyword arguments for ``simulate``. ``n_sims`` / ``sim_wall_s``
-    count the simulator calls and their wall time.
+    ``sim_options``: extra keyword arguments for ``simulate``; ``shared``: use the
+    process-wide cache of finished runs (default: on for RFT unless
+    ``SANDSWIM_DIAGNOSE_CACHE=0``). ``n_sims`` / ``sim_wall_s`` count the simulator calls and
+    their wall time, ``n_shared`` the runs taken from the process-wide cache instead.
     """
 
     def __init__(self, recordings: Sequence[Recording], dt: float = FIT_DT,
-                 physics: str = "rft", **sim_options):
+                 physics: str = "rft", shared: bool | None = None, **sim_options):
         self.recordings = list(recordings)
         self.dt = dt
         self.physics = physics
         self.sim_options = sim_options
         self._cache: dict[tuple, _Raw] = {}
         self.n_sims = 0
+        self.n_shared = 0
         self.sim_wall_s = 0.0
         self._pool = None
+        self.shared = (physics == "rft" and shared_cache_enabled()) if shared is None \
+            else bool(shared)
+        self._content = [self._content_key(i) for i in range(len(self.recordings))] \
+            if self.shared else []
+
+    def _content_key(self, i: int) -> str:
+        """Digest of everything a replay of recording ``i`` depends on besides the effects."""
+        cfg, ct, cm, _fx, physics, t_end, opts = self._job(i, [])
+        h = hashlib.sha1()
+        for part in (cfg.to_yaml(), physics, repr(float(t_end)), repr(sorted(opts.items())),
+                     repr(OUTPUT_DT)):
+            h.update(part.encode())
+            h.update(b"\0")
+        for a in (ct, cm):
+            a = np.ascontiguousarray(a, dtype=float)
+            h.update(repr(a.shape).encode())
+            h.update(a.tobytes())
+        return h.hexdigest()
+
+    def _lookup(self, key: tuple):
+        """Cached run for (recording index, effect key): this replayer's, else the shared one."""
+        hit = self._cache.get(key)
+        if hit is None and self.shared:
+            hit = _shared_get((self._content[key[0]], key[1]))
+            if hit is not None:
+                self._cache[key] = hit
+                self.n_shared += 1
+        return hit
+
+    def _store(self, key: tuple, raw: _Raw) -> None:
+        self._cache[key] = raw
+        if self.shared:
+            _shared_put((self._content[key[0]], key[1]), raw)
 
     def _job(self, i: int, effects: Sequence[Effect]) -> tuple:
         rec = self.recordings[i]
@@ -104,14 +181,14 @@ class Replayer:
     def raw(self, i: int, effects: Sequence[Effect] = ()) -> _Raw:
         """The simulated run of recording ``i`` under ``effects`` (all passed to the simulator)."""
         key = (i, effect_key(effects))
-        hit = self._cache.get(key)
+        hit = self._lookup(key)
         if hit is not None:
             return hit
         t, head, tail, wall = _run_job(self._job(i, effects))
         self.sim_wall_s += wall
         self.n_sims += 1
         raw = _Raw(t, head, tail)
-        self._cache[key] = raw
+        self._store(key, raw)
         return raw
 
     def prefetch(self, jobs: Iterable[tuple[int, Sequence[Effect]]]) -> None:
@@ -121,7 +198,7 @@ class Replayer:
         for i, fx in jobs:
             fx = [e for e in fx if e.name not in POST_EFFECTS]
             key = (i, effect_key(fx))
-            if key in self._cache or key in seen:
+            if key in seen or self._lookup(key) is not None:
                 continue
             seen.add(key)
             todo.append((key, self._job(i, fx)))
@@ -136,7 +213,7 @@ class Replayer:
         w0 = time.perf_counter()
         for (key, _), (t, head, tail, _wall) in zip(
                 todo, self._pool.map(_run_job, [j for _, j in todo], chunksize=1)):
-            self._cache[key] = _Raw(t, head, tail)
+            self._store(key, _Raw(t, head, tail))
             self.n_sims += 1
         self.sim_wall_s += time.perf_counter() - w0
 

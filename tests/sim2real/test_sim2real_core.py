@@ -61,6 +61,37 @@ def test_replay_of_own_commands_matches_the_recording(rec):
     assert abs(res.alignment.angle) < 1e-3
 
 
+def test_replays_are_shared_by_content_not_by_measurement(rec, monkeypatch):
+    """The process-wide replay cache: another recording with the same commands and config
+    (different measured tracks) gets the same replays without simulating; other commands,
+    effects or step do not hit; SANDSWIM_DIAGNOSE_CACHE=0 turns it off."""
+    from sim2real import replay
+
+    replay.clear_shared_cache()
+    fx = [effect("tether_drag", force=0.5)]
+    first = Replayer([rec])
+    a = first.predict(0, fx)
+    assert (first.n_sims, first.n_shared) == (1, 0)
+    other = Recording("other", rec.config, rec.commands_t, rec.commands, rec.head_t,
+                      rec.head + 0.001, rec.tail_t, rec.tail - 0.001)
+    again = Replayer([other])
+    b = again.predict(0, fx)
+    assert (again.n_sims, again.n_shared) == (0, 1)
+    assert np.array_equal(a.head, b.head) and np.array_equal(a.tail, b.tail)
+    fresh = Replayer([other], shared=False).predict(0, fx)
+    assert np.array_equal(fresh.head, b.head) and np.array_equal(fresh.tail, b.tail)
+    for rp, f in ((Replayer([other], dt=0.001), fx),
+                  (Replayer([other]), [effect("tether_drag", force=0.6)]),
+                  (Replayer([Recording("moved", rec.config, rec.commands_t, rec.commands + 0.01,
+                                       rec.head_t, rec.head, rec.tail_t, rec.tail)]), fx)):
+        rp.predict(0, f)
+        assert (rp.n_sims, rp.n_shared) == (1, 0)
+    monkeypatch.setenv("SANDSWIM_DIAGNOSE_CACHE", "0")
+    off = Replayer([other])
+    off.predict(0, fx)
+    assert (off.n_sims, off.n_shared) == (1, 0)
+
+
 def test_delay_is_estimated_first(rec):
     late = make_recording(1.5, cycles=2, noise=0.0003, seed=1,
                           effects=[effect("command_latency", delay=0.04)])

@@ -1,18 +1,21 @@
 """The proof: sim-to-sim recordings with one known effect (plus tracking noise) go in as bags;
 ``sandswim diagnose`` must name the effect, recover its parameters (within 20 %, joint index
 exact) and cut the held-out error at least in half; with no effect it must find nothing; with a
-disturbance outside its library it must say "unexplained", not pick a wrong effect.
+disturbance outside its library it must say "unexplained", not pick a wrong effect; with two
+effects at once it must compose them.
 
-Runs: 3 frequencies (1, 1.5, 2 Hz) x 3 cycles, 0.5 mm tracking noise. A representative subset
-runs by default (speed limit from ``sandswim sim-run`` bags, one no-effect case, the
-unexplained case; plus the end-to-end video case in test_sim2real_end_to_end.py); set SANDSWIM_FULL_DIAGNOSIS=1 for every CONTRACT §8 effect, the second
-no-effect case and a two-effect composition (about 20 s each on an idle machine).
+Runs: 3 frequencies (1, 1.5, 2 Hz) x 3 cycles, 0.5 mm tracking noise. Every CONTRACT §8 effect
+runs by default: the servo speed limit from ``sandswim sim-run`` bags with tracking noise added,
+the other six from in-process simulations written as bags (the end-to-end video cases are in
+test_sim2real_end_to_end.py). Each case is a full diagnosis from the bags; the replays of the
+same commands are simulated once per test process (``sim2real.replay``'s content-keyed cache),
+so the later cases only simulate what their own fits need.
 """
 from __future__ import annotations
 
 import json
-import os
 
+import numpy as np
 import pytest
 
 from sandswim_ros.cli import main
@@ -21,21 +24,15 @@ from sim_node.effects import effect
 
 from sim2real_bagutil import write_recording_bag
 
-FULL = os.environ.get("SANDSWIM_FULL_DIAGNOSIS") == "1"
-full_only = pytest.mark.skipif(not FULL, reason="set SANDSWIM_FULL_DIAGNOSIS=1 (slow: every effect)")
-
 NOISE = 0.0005  # m, per coordinate
 
 EFFECT_CASES = [
-    pytest.param("servo_speed_limit", {"max_speed": 4.6}, id="servo_speed_limit",
-                 marks=full_only),
-    pytest.param("joint_offset", {"joint": 4, "offset": 0.12}, id="joint_offset",
-                 marks=full_only),
-    pytest.param("command_latency", {"delay": 0.06}, id="command_latency", marks=full_only),
-    pytest.param("backlash", {"width": 0.12}, id="backlash", marks=full_only),
-    pytest.param("tether_drag", {"force": 1.0}, id="tether_drag", marks=full_only),
-    pytest.param("friction_scale", {"scale": 1.5}, id="friction_scale", marks=full_only),
-    pytest.param("camera_scale", {"scale": 1.04}, id="camera_scale", marks=full_only),
+    pytest.param("joint_offset", {"joint": 4, "offset": 0.12}, id="joint_offset"),
+    pytest.param("command_latency", {"delay": 0.06}, id="command_latency"),
+    pytest.param("backlash", {"width": 0.12}, id="backlash"),
+    pytest.param("tether_drag", {"force": 1.0}, id="tether_drag"),
+    pytest.param("friction_scale", {"scale": 1.5}, id="friction_scale"),
+    pytest.param("camera_scale", {"scale": 1.04}, id="camera_scale"),
 ]
 
 
@@ -59,10 +56,9 @@ def _check_contract_shape(rep: dict) -> None:
     assert isinstance(rep["explanation"], str) and rep["explanation"]
 
 
-@pytest.mark.parametrize("name,params", EFFECT_CASES)
-def test_names_effect_recovers_parameters_and_halves_heldout_error(tmp_path, name, params):
-    recs = make_recordings(effects=[effect(name, **params)], noise=NOISE, seed=1)
-    rep = _diagnose_bags(tmp_path, recs)
+def _check_named(rep: dict, name: str, params: dict) -> None:
+    """``name`` alone selected, parameters within 20 % (joint exact) and inside their
+    intervals, held-out error at least halved, the effect named in the explanation."""
     _check_contract_shape(rep)
     assert rep["significant_mismatch"] is True
     assert [s["effect"] for s in rep["selected"]] == [name], rep["explanation"]
@@ -82,8 +78,33 @@ def test_names_effect_recovers_parameters_and_halves_heldout_error(tmp_path, nam
     assert name.split("_")[0] in rep["explanation"]
 
 
-@pytest.mark.parametrize("seed", [pytest.param(2, id="seed2"),
-                                  pytest.param(3, id="seed3", marks=full_only)])
+@pytest.mark.parametrize("name,params", EFFECT_CASES)
+def test_names_effect_recovers_parameters_and_halves_heldout_error(tmp_path, name, params):
+    recs = make_recordings(effects=[effect(name, **params)], noise=NOISE, seed=1)
+    _check_named(_diagnose_bags(tmp_path, recs), name, params)
+
+
+def test_servo_speed_limit_from_sim_run_bags_with_added_noise(tmp_path):
+    """The servo_speed_limit case: the simulator's own CLI makes the "real" bags (servo speed
+    limit 4.6 rad/s); tracking noise is added to them; the diagnosis gets only the bags."""
+    from sandswim_ros.bag import load_run
+    from sim2real import from_run_data
+
+    sim_dir = tmp_path / "sim"
+    assert main(["sim-run", "--frequency", "1,1.5,2", "--cycles", "3", "--effect",
+                 "servo_speed_limit=4.6", "--out", str(sim_dir), "--quiet"]) == 0
+    rng = np.random.default_rng(12)
+    recs = []
+    for bag in sorted(sim_dir.glob("*.mcap")):
+        rec = from_run_data(load_run(bag))
+        rec.head = rec.head + rng.normal(0, NOISE, rec.head.shape)
+        rec.tail = rec.tail + rng.normal(0, NOISE, rec.tail.shape)
+        recs.append(rec)
+    assert len(recs) == 3
+    _check_named(_diagnose_bags(tmp_path, recs), "servo_speed_limit", {"max_speed": 4.6})
+
+
+@pytest.mark.parametrize("seed", [pytest.param(2, id="seed2"), pytest.param(3, id="seed3")])
 def test_no_effect_finds_nothing(tmp_path, seed):
     recs = make_recordings(noise=NOISE, seed=seed)
     rep = _diagnose_bags(tmp_path, recs)
@@ -103,40 +124,13 @@ def test_disturbance_outside_library_is_unexplained(tmp_path):
     assert "Unexplained" in rep["explanation"]
 
 
-@full_only
 def test_two_effects_are_composed_when_one_is_not_enough(tmp_path):
     truth = {"backlash": {"width": 0.12}, "friction_scale": {"scale": 1.4}}
     recs = make_recordings(effects=[effect(n, **p) for n, p in truth.items()], noise=NOISE,
                            seed=7)
     rep = _diagnose_bags(tmp_path, recs)
+    _check_contract_shape(rep)
     assert sorted(s["effect"] for s in rep["selected"]) == sorted(truth), rep["explanation"]
     for s in rep["selected"]:
         for key, true in truth[s["effect"]].items():
             assert s["parameters"][key] == pytest.approx(true, rel=0.2)
-
-
-def test_sim_run_bags_with_added_noise(tmp_path):
-    """The simulator's own CLI makes the "real" bags (servo speed limit 4.6 rad/s); tracking
-    noise is added to them; the diagnosis gets only the bags."""
-    import numpy as np
-
-    from sandswim_ros.bag import load_run
-    from sim2real import from_run_data
-
-    sim_dir = tmp_path / "sim"
-    assert main(["sim-run", "--frequency", "1,1.5,2", "--cycles", "3", "--effect",
-                 "servo_speed_limit=4.6", "--out", str(sim_dir), "--quiet"]) == 0
-    rng = np.random.default_rng(12)
-    recs = []
-    for bag in sorted(sim_dir.glob("*.mcap")):
-        rec = from_run_data(load_run(bag))
-        rec.head = rec.head + rng.normal(0, NOISE, rec.head.shape)
-        rec.tail = rec.tail + rng.normal(0, NOISE, rec.tail.shape)
-        recs.append(rec)
-    assert len(recs) == 3
-    rep = _diagnose_bags(tmp_path, recs)
-    _check_contract_shape(rep)
-    assert [s["effect"] for s in rep["selected"]] == ["servo_speed_limit"], rep["explanation"]
-    assert rep["selected"][0]["parameters"]["max_speed"] == pytest.approx(4.6, rel=0.2)
-    cand = next(c for c in rep["candidates"] if c["effect"] == "servo_speed_limit")
-    assert cand["heldout_error_after"] <= 0.5 * cand["heldout_error_before"]

@@ -1,15 +1,13 @@
 """End to end: the "real" runs are simulated with an effect, rendered as overhead-camera video
 (sim_node.render) and stored in bags with the camera images only; ``sandswim diagnose
 --calibration`` runs the tracker on the video and must still name the effect (parameters within
-20 %, held-out error at least halved). The no-effect end-to-end case (must find nothing) runs
-with SANDSWIM_FULL_DIAGNOSIS=1.
+20 %, held-out error at least halved); without an effect it must find nothing.
 
 Runs: 1, 1.5, 2 Hz x 2 cycles after the ramp, 480 x 270 px at 100 fps.
 """
 from __future__ import annotations
 
 import json
-import os
 
 import pytest
 import yaml
@@ -19,8 +17,6 @@ from sim2real.synthetic import render_run
 from sim_node.effects import effect
 
 from sim2real_bagutil import write_video_bag
-
-FULL = os.environ.get("SANDSWIM_FULL_DIAGNOSIS") == "1"
 
 
 def _video_bags_diagnosis(tmp_path, effects) -> dict:
@@ -46,7 +42,6 @@ def test_video_bags_through_the_tracker_name_the_effect(tmp_path):
     assert cand["heldout_error_after"] <= 0.5 * cand["heldout_error_before"]
 
 
-@pytest.mark.skipif(not FULL, reason="set SANDSWIM_FULL_DIAGNOSIS=1 (slow)")
 def test_video_bags_without_effect_find_nothing(tmp_path):
     rep = _video_bags_diagnosis(tmp_path, [])
     assert rep["significant_mismatch"] is False, rep["explanation"]
