@@ -41,7 +41,8 @@ class BedFileError(UserError):
 
 
 class Body:
-    """A rigid body touching the particles: a cuboid (robot segment, drag block) or a sphere.
+    """A rigid body touching the particles: a cuboid (robot segment, drag block), a sphere
+    (impact ball) or a cylinder (robot joint; axis along the body's local z).
 
     Pose and velocities are in the container frame: ``centre`` (m), ``rot`` (3x3, columns =
     body axes), ``velocity`` (m/s), ``omega`` (rad/s). A ``free`` body moves under the contact
@@ -51,12 +52,18 @@ class Body:
 
     def __init__(self, shape: str, size, centre, rot=None, velocity=(0, 0, 0), omega=(0, 0, 0),
                  free: bool = False, mass: float = 0.0, name: str = ""):
-        if shape not in ("box", "sphere"):
-            raise ValueError(f"body shape {shape!r}: must be 'box' or 'sphere'")
+        if shape not in SHAPES:
+            raise ValueError(f"body shape {shape!r}: must be 'box', 'sphere' or 'cylinder'")
         self.shape = shape
         size = np.atleast_1d(np.asarray(size, float))
-        #: box: half extents (3,) m; sphere: (radius, 0, 0)
-        self.half = 0.5 * size if shape == "box" else np.array([size[0], 0.0, 0.0])
+        #: box (size = x, y, z lengths): half extents (3,) m; sphere (size = radius): (radius, 0, 0);
+        #: cylinder (size = radius, length): (radius, radius, length / 2)
+        if shape == "box":
+            self.half = 0.5 * size
+        elif shape == "sphere":
+            self.half = np.array([size[0], 0.0, 0.0])
+        else:
+            self.half = np.array([size[0], size[0], 0.5 * size[1]])
         self.centre = np.asarray(centre, float).copy()
         self.rot = np.eye(3) if rot is None else np.asarray(rot, float).copy()
         self.velocity = np.asarray(velocity, float).copy()
@@ -70,7 +77,24 @@ class Body:
     @property
     def reach(self) -> float:
         """Bounding-sphere radius (m) about the centre."""
-        return float(np.linalg.norm(self.half)) if self.shape == "box" else float(self.half[0])
+        if self.shape == "sphere":
+            return float(self.half[0])
+        if self.shape == "cylinder":
+            return float(math.hypot(self.half[0], self.half[2]))
+        return float(np.linalg.norm(self.half))
+
+
+#: body shape name -> kernel code
+SHAPES = {"box": K.SHAPE_BOX, "sphere": K.SHAPE_SPHERE, "cylinder": K.SHAPE_CYLINDER}
+_SHAPE_NAMES = {v: k for k, v in SHAPES.items()}
+
+
+def _body_size(shape: str, half) -> list[float]:
+    if shape == "box":
+        return list(2 * np.asarray(half))
+    if shape == "sphere":
+        return [float(half[0])]
+    return [float(half[0]), float(2 * half[2])]
 
 
 class DemSystem:
@@ -123,8 +147,7 @@ class DemSystem:
         self.bodies = list(bodies)
         nb = len(self.bodies)
         n = len(self.x)
-        self.bshape = np.array([K.SHAPE_BOX if b.shape == "box" else K.SHAPE_SPHERE
-                                for b in self.bodies], np.int64)
+        self.bshape = np.array([SHAPES[b.shape] for b in self.bodies], np.int64)
         self.bhalf = np.array([b.half for b in self.bodies], float).reshape(nb, 3)
         self.brot = np.array([b.rot for b in self.bodies], float).reshape(nb, 3, 3)
         self.bcen = np.array([b.centre for b in self.bodies], float).reshape(nb, 3)
@@ -359,8 +382,8 @@ class DemSystem:
             saved_bodies = []
             names = d["bnames"]
             for i in range(nb):
-                shape = "box" if int(d["bshape"][i]) == K.SHAPE_BOX else "sphere"
-                size = 2 * d["bhalf"][i] if shape == "box" else [d["bhalf"][i][0]]
+                shape = _SHAPE_NAMES[int(d["bshape"][i])]
+                size = _body_size(shape, d["bhalf"][i])
                 saved_bodies.append(Body(shape, size, d["bcen"][i], d["brot"][i], d["bvel"][i],
                                          d["bomega"][i], bool(d["bfree"][i]),
                                          float(d["bmass"][i]) if d["bfree"][i] else 0.0,

@@ -28,6 +28,7 @@ from numba import njit, prange
 # Body shapes (moving rigid bodies that touch particles: robot segments, impact ball, drag block)
 SHAPE_BOX = 0
 SHAPE_SPHERE = 1
+SHAPE_CYLINDER = 2  # axis along the body's local z; half = (radius, radius, half height)
 
 
 @njit(cache=True, fastmath=True, inline="always")
@@ -374,10 +375,59 @@ def _body_closest(shape, half, rot, cen, px, py, pz):
             nz = 1.0
         rb = half[0]
         return cen[0] + rb * nx, cen[1] + rb * ny, cen[2] + rb * nz, nx, ny, nz, d - rb
-    # box: local coordinates l = R^T d (columns of rot are the body axes)
+    # local coordinates l = R^T d (columns of rot are the body axes)
     lx = rot[0, 0] * dx + rot[1, 0] * dy + rot[2, 0] * dz
     ly = rot[0, 1] * dx + rot[1, 1] * dy + rot[2, 1] * dz
     lz = rot[0, 2] * dx + rot[1, 2] * dy + rot[2, 2] * dz
+    if shape == SHAPE_CYLINDER:
+        rc = half[0]
+        hz = half[2]
+        rho = math.sqrt(lx * lx + ly * ly)
+        if rho > 0.0:
+            ux = lx / rho
+            uy = ly / rho
+        else:
+            ux = 1.0
+            uy = 0.0
+        if rho > rc or abs(lz) > hz:
+            # outside: closest point on the (clamped) side or cap
+            rq = min(rho, rc)
+            qx = ux * rq
+            qy = uy * rq
+            qz = min(max(lz, -hz), hz)
+            ex = lx - qx
+            ey = ly - qy
+            ez = lz - qz
+            d = math.sqrt(ex * ex + ey * ey + ez * ez)
+            mx = ex / d
+            my = ey / d
+            mz = ez / d
+        elif rc - rho <= hz - abs(lz):
+            # inside, nearer the side
+            mx = ux
+            my = uy
+            mz = 0.0
+            qx = ux * rc
+            qy = uy * rc
+            qz = lz
+            d = rho - rc
+        else:
+            # inside, nearer a cap
+            mx = 0.0
+            my = 0.0
+            mz = 1.0 if lz >= 0 else -1.0
+            qx = lx
+            qy = ly
+            qz = mz * hz
+            d = abs(lz) - hz
+        nx = rot[0, 0] * mx + rot[0, 1] * my + rot[0, 2] * mz
+        ny = rot[1, 0] * mx + rot[1, 1] * my + rot[1, 2] * mz
+        nz = rot[2, 0] * mx + rot[2, 1] * my + rot[2, 2] * mz
+        wx = cen[0] + rot[0, 0] * qx + rot[0, 1] * qy + rot[0, 2] * qz
+        wy = cen[1] + rot[1, 0] * qx + rot[1, 1] * qy + rot[1, 2] * qz
+        wz = cen[2] + rot[2, 0] * qx + rot[2, 1] * qy + rot[2, 2] * qz
+        return wx, wy, wz, nx, ny, nz, d
+    # box
     qx = min(max(lx, -half[0]), half[0])
     qy = min(max(ly, -half[1]), half[1])
     qz = min(max(lz, -half[2]), half[2])

@@ -135,11 +135,36 @@ class DemRobot:
             bodies = [Body("box", (self.seg_len, r.width, r.height), centre=(px, py, self.z),
                            rot=_rot_z(h), name=f"S{k + 1}") for k, (px, py, h) in enumerate(poses)]
             self.first_body = len(system.bodies)
-            system.set_bodies(list(system.bodies) + bodies)
+            system.set_bodies(list(system.bodies) + bodies + self._joint_bodies(poses))
         else:  # the segments are already in the (reloaded) system
             self.first_body = int(attach_to)
+            have = len(system.bodies) - self.first_body
+            if have == self.n_seg:
+                # a bed saved before the joints were modelled: add them (in a straight robot
+                # they lie inside the two boxes they join, so they touch no sphere)
+                saved_beta = getattr(system, "extra", {}).get("robot_beta", self.beta)
+                if np.abs(np.asarray(saved_beta, float)).max(initial=0.0) > 1e-9:
+                    raise UserError("this DEM state has no joint bodies and a bent robot: "
+                                    "start the swim again from its bed")
+                system.set_bodies(list(system.bodies) + self._joint_bodies(poses))
+        self.first_joint = self.first_body + self.n_seg
         self.momentum = self._momentum_matrices()[0] @ self.qdot
         self.last_wrench = np.zeros((self.n_seg, 3))
+
+    def _joint_bodies(self, poses) -> list[Body]:
+        """Vertical cylinders (diameter = body width, full height) on the joint axes. They fill
+        the wedge that opens between two box ends on the outside of a bent joint, so that the
+        body outline stays closed (the real robot is one sleeve); without them spheres enter
+        the wedge and are crushed out at high speed when the joint straightens."""
+        r = self.cfg.robot
+        return [Body("cylinder", (0.5 * r.width, r.height), centre=(*self._joint_xy(poses, j), self.z),
+                     name=f"J{j + 1}") for j in range(self.n_joints)]
+
+    def _joint_xy(self, poses, j: int) -> tuple[float, float]:
+        """Joint j+1 (0-based j): the tail-side end of segment j."""
+        h = poses[j, 2]
+        return (poses[j, 0] - 0.5 * self.seg_len * math.cos(h),
+                poses[j, 1] - 0.5 * self.seg_len * math.sin(h))
 
     # ---------------------------------------------------------------- kinematics
     def poses(self, q=None, beta=None) -> np.ndarray:
@@ -197,14 +222,35 @@ class DemRobot:
             s.brot[b] = _rot_z(poses[k, 2])
             s.bvel[b] = (vel[k, 0], vel[k, 1], 0.0)
             s.bomega[b] = (0.0, 0.0, vel[k, 2])
+        for j in range(self.n_joints):
+            b = self.first_joint + j
+            px, py = self._joint_xy(poses, j)
+            # the joint axis moves with segment j (rigid link): v = v_j + w_j x (p - c_j)
+            om = vel[j, 2]
+            s.bcen[b] = (px, py, self.z)
+            s.bvel[b] = (vel[j, 0] - om * (py - poses[j, 1]), vel[j, 1] + om * (px - poses[j, 0]), 0.0)
+            # half of its surface belongs to each segment: turn at their mean rate
+            s.bomega[b] = (0.0, 0.0, 0.5 * (vel[j, 2] + vel[j + 1, 2]))
 
     # ---------------------------------------------------------------- coupling
     def segment_wrench(self) -> np.ndarray:
         """Mean planar wrench (n_seg, 3) of the particles on each segment over the last interval:
         F_x, F_y (N) and T_z (N m) about the segment centre."""
         s = self.system
+        steps = max(self._steps_in_interval, 1)
         b0, b1 = self.first_body, self.first_body + self.n_seg
-        return s.bforce_sum[b0:b1][:, [0, 1, 5]] / max(self._steps_in_interval, 1)
+        out = s.bforce_sum[b0:b1][:, [0, 1, 5]] / steps
+        # each joint cylinder's wrench (about the joint axis) is shared by the two segments it
+        # joins, half each, moved to the segment centres (total force and moment unchanged)
+        poses = self.poses()
+        for j in range(self.n_joints):
+            fx, fy, tz = s.bforce_sum[self.first_joint + j][[0, 1, 5]] / steps * 0.5
+            px, py = self._joint_xy(poses, j)
+            for k in (j, j + 1):
+                out[k, 0] += fx
+                out[k, 1] += fy
+                out[k, 2] += tz + (px - poses[k, 0]) * fy - (py - poses[k, 1]) * fx
+        return out
 
     def joint_torques(self, wrench: np.ndarray) -> np.ndarray:
         """Motor torques (N m, counter-clockwise positive, on the distal part) that hold the distal

@@ -79,8 +79,14 @@ def load_robot_bed(cfg: RunConfig, path: str | Path,
     return system, robot
 
 
+#: Bumped when the robot's DEM model changes, so that older checkpoints are not resumed
+#: (2: joint cylinders).
+MODEL_VERSION = 2
+
+
 def _run_key(cfg: RunConfig, ct, cm, output_dt, t_end, coupling_steps, bed) -> str:
     h = hashlib.sha256()
+    h.update(f"dem-robot-{MODEL_VERSION}".encode())
     h.update(cfg.to_yaml().encode())
     h.update(np.ascontiguousarray(ct).tobytes())
     h.update(np.ascontiguousarray(cm).tobytes())

@@ -74,3 +74,28 @@ def test_save_and_reload_bed(tmp_path):
     bad.write_bytes(b"not a zip")
     with pytest.raises(BedFileError, match="cannot read"):
         DemSystem.load(bad)
+
+
+def test_cylinder_closest_point():
+    """Joint cylinders (axis = local z): signed distance and outward normal outside and inside,
+    on the side and at the caps, for a tilted cylinder."""
+    c = np.cos(0.4)
+    s_ = np.sin(0.4)
+    rot = np.array([[c, 0.0, s_], [0.0, 1.0, 0.0], [-s_, 0.0, c]])  # tilted about y
+    half = np.array([0.01, 0.01, 0.02])  # radius 1 cm, length 4 cm
+    cen = np.array([0.1, 0.2, 0.3])
+    cases = [  # local point, expected distance, expected local normal
+        ((0.03, 0.0, 0.005), 0.02, (1.0, 0.0, 0.0)),
+        ((0.0, -0.015, -0.01), 0.005, (0.0, -1.0, 0.0)),
+        ((0.004, 0.003, 0.05), 0.03, (0.0, 0.0, 1.0)),
+        ((0.02, 0.0, -0.03), np.hypot(0.01, 0.01), (np.sqrt(0.5), 0.0, -np.sqrt(0.5))),
+        ((0.008, 0.0, 0.0), -0.002, (1.0, 0.0, 0.0)),      # inside, near the side
+        ((0.0, 0.001, -0.019), -0.001, (0.0, 0.0, -1.0)),  # inside, near the bottom cap
+    ]
+    for local, dist, normal in cases:
+        p = cen + rot @ np.array(local)
+        qx, qy, qz, nx, ny, nz, d = K._body_closest(K.SHAPE_CYLINDER, half, rot, cen, *p)
+        assert d == pytest.approx(dist, abs=1e-12)
+        np.testing.assert_allclose([nx, ny, nz], rot @ np.array(normal), atol=1e-12)
+        # the closest point lies on the surface, |d| away along the normal
+        np.testing.assert_allclose(p - np.array([qx, qy, qz]), d * np.array([nx, ny, nz]), atol=1e-12)
