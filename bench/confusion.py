@@ -10,7 +10,10 @@ nothing, or say "unexplained".
     .venv/bin/python bench/confusion.py --per-class 3 --seed 1 [--magnitude small]
         [--markdown table.md] [--jsonl cases.jsonl]
 
-Prints the table (rows: truth, columns: verdict) and the rates.
+Prints the table (rows: truth, columns: verdict) and the rates. All cases replay the same
+commands, so after the first case the nominal replays and the screening grid come from the
+process-wide replay cache (``sim2real.replay``; ``SANDSWIM_DIAGNOSE_CACHE=0`` for cold
+diagnoses): the per-case wall times are those of warm diagnoses.
 """
 from __future__ import annotations
 
@@ -110,7 +113,8 @@ def main() -> int:
         fx = [effect(cls, **params)] if params else []
         recs = make_recordings(effects=fx, noise=noise, seed=seed, **opts)
         t0 = time.perf_counter()
-        rep = diagnose(recs).report_dict()
+        dx = diagnose(recs)
+        rep = dx.report_dict()
         dt = time.perf_counter() - t0
         v = verdict(rep)
         table[cls][v] += 1
@@ -122,7 +126,9 @@ def main() -> int:
             ok = v == cls and params_ok(rep, params)
         correct[cls] += ok
         row = {"truth": cls, "params": params, "options": opts, "noise_m": noise, "seed": seed,
-               "verdict": v, "correct": bool(ok), "selected": rep["selected"], "wall_s": dt}
+               "verdict": v, "correct": bool(ok), "selected": rep["selected"], "wall_s": dt,
+               "simulations": dx.timings["simulations"],
+               "cached_runs": dx.timings.get("cached_runs", 0)}
         rows.append(row)
         if args.jsonl:
             with open(args.jsonl, "a") as fh:
@@ -143,11 +149,15 @@ def main() -> int:
     false_alarm = 1.0 - table["none"]["none"] / args.per_class
     unexpl = correct[CLASSES[-1]] / args.per_class
     wall = [r["wall_s"] for r in rows]
+    sims = [r["simulations"] for r in rows]
+    cached = [r["cached_runs"] for r in rows]
     summary = [
         f"cases: {len(rows)} ({args.per_class} per class, seed {args.seed}, "
         f"{args.magnitude} magnitudes); "
         f"diagnosis wall time per case: median {np.median(wall):.1f} s, max {max(wall):.1f} s; "
-        f"whole run {time.perf_counter() - t_all:.0f} s",
+        f"whole run {time.perf_counter() - t_all:.0f} s; simulations per case: median "
+        f"{np.median(sims):.0f} (first case {sims[0]}), runs reused from the replay cache: "
+        f"median {np.median(cached):.0f}",
         f"correct identification (effect named, parameters within 20 %, joint exact): "
         f"{ident:.0%} of {n_eff} effect cases",
         f"wrong effect named: {wrong_pick:.0%} of effect cases",

@@ -1,7 +1,8 @@
 """Benchmark: wall time of ``sandswim diagnose`` on four recorded runs (target: < 2 min on
 2 cores). The runs are sim-to-sim recordings (0.5, 0.75, 1.0, 1.5 Hz, 3 cycles after the
 ramp, 0.5 mm tracking noise) with a servo speed limit of 4.6 rad/s, written as bags; the timing
-covers loading the bags, the diagnosis and the report (HTML + plots).
+covers loading the bags, the diagnosis and the report (HTML + plots). It is a cold diagnosis:
+a fresh process, so nothing comes from the process-wide replay cache (``cached_runs`` 0).
 
     .venv/bin/python bench/diagnose_speed.py [--effect servo_speed_limit=4.6] [--json]
 """
@@ -62,6 +63,7 @@ def main() -> int:
            "effect": args.effect, "selected": rep["selected"],
            "load_s": round(t_load, 2), "diagnose_s": round(t_dx, 2), "report_s": round(t_rep, 2),
            "total_s": round(t_load + t_dx + t_rep, 2), "simulations": dx.timings["simulations"],
+           "cached_runs": dx.timings.get("cached_runs", 0),
            "simulation_s": round(dx.timings["simulation_s"], 2),
            "diagnose_cpu_s": round(cpu, 2), "workers": dx.timings.get("workers"),
            "making_recordings_s": round(t_make, 2), "cores": cores,
