@@ -18,10 +18,15 @@ import numpy as np
 from numba import njit
 
 #: Regularising speed relative to the shape's speed scale: the law turns viscous below
-#: EPS_REL * (body length * fastest joint rate), far below the speeds that matter.
-EPS_REL = 1e-5
+#: EPS_REL * (body length * fastest joint rate), far below the speeds that matter (1e-4:
+#: eta and torques as with 1e-5 to 5 digits, and Newton crosses the kink of an element near
+#: the body's pivot in fewer steps).
+EPS_REL = 1e-4
 _NEWTON_MAX_IT = 40
 _NEWTON_TOL = 1e-10
+#: Newton gives up when the residual has not fallen by _STALL_FACTOR over _STALL_IT iterations.
+_STALL_IT = 4
+_STALL_FACTOR = 0.3
 
 
 @njit(cache=True)
@@ -283,9 +288,18 @@ def _newton(x0, rates_fixed, passive, targets, h, px, py, seg_len, gl_s, gl_w, c
     r0 = _system(x, rates_fixed, passive, targets, h, px, py, seg_len, gl_s, gl_w, coeffs, eps,
                  ext_fx, ext_fy, ext_seg, ext_s, fscale, mscale, torques, res, jac, True)
     best_tq[:] = torques
-    for _ in range(max_it):
+    r_check = r0
+    for it in range(max_it):
         if r0 < _NEWTON_TOL:
             break
+        if it > 0 and it % _STALL_IT == 0:
+            # far from the solution the residual of the rate-independent law is nearly flat
+            # and (all but) homogeneous of degree 0 in the twist: Newton then creeps towards
+            # infinite body speed with a residual that barely falls. Give up early (the
+            # caller restarts elsewhere) instead of walking off.
+            if r0 > _STALL_FACTOR * r_check:
+                break
+            r_check = r0
         dx, ok = _solve_linear(jac, -res)
         if not ok:
             break
@@ -330,7 +344,7 @@ def _newton(x0, rates_fixed, passive, targets, h, px, py, seg_len, gl_s, gl_w, c
 
 @njit(cache=True)
 def solve_balance(x0, rates_fixed, passive, targets, h, px, py, seg_len, gl_s, gl_w, coeffs,
-                  eps_rel, ext_fx, ext_fy, ext_seg, ext_s, torques, stats, rate_bound):
+                  eps_rel, ext_fx, ext_fy, ext_seg, ext_s, torques, stats, rate_bound, x_alt):
     """Newton on the quasi-static balance: net force = 0, net moment = 0, and for each
     ``passive`` fine joint its torque = ``targets``; unknowns: the head twist (u, w, om) and the
     passive joints' rates (analytic Jacobian, backtracking line search; passive rates kept
@@ -345,12 +359,17 @@ def solve_balance(x0, rates_fixed, passive, targets, h, px, py, seg_len, gl_s, g
     length = seg_len.sum()
     fscale = (abs(coeffs[0]) + abs(coeffs[1]) + abs(coeffs[2])) * length + 1e-30
     mscale = fscale * length
+    # speed scale from the joint rates only: taking the warm start's body speed into it let a
+    # runaway twist widen its own trust region step after step (exponential blow-up)
     vchar = 0.0
     for j in range(rates_fixed.size):
         vchar = max(vchar, abs(rates_fixed[j]) * length)
     for j in range(3, x0.size):
-        vchar = max(vchar, abs(x0[j]) * length)
-    vchar = max(vchar, math.sqrt(x0[0] * x0[0] + x0[1] * x0[1]), 1e-12)
+        vchar = max(vchar, min(abs(x0[j]), rate_bound) * length)
+    if vchar == 0.0:
+        # joints at rest: only an external load moves the body
+        vchar = math.sqrt(x0[0] * x0[0] + x0[1] * x0[1])
+    vchar = max(vchar, 1e-12)
     eps = eps_rel * vchar
     vbound = 2.0 * vchar + 1e-12
     x, r = _newton(x0, rates_fixed, passive, targets, h, px, py, seg_len, gl_s, gl_w, coeffs,
@@ -362,12 +381,17 @@ def solve_balance(x0, rates_fixed, passive, targets, h, px, py, seg_len, gl_s, g
         best_x = x.copy()
         best_r = r
         best_tq = torques.copy()
-        for attempt in range(2):
-            # from rest at the final eps, then a continuation ladder from rest
+        for attempt in range(3):
+            # from the alternative start (the last solution, unextrapolated), from rest at the
+            # final eps, then a continuation ladder from rest
+            if attempt == 0 and x_alt.size != x0.size:
+                continue
             x = np.zeros(x0.size)
             for q in range(3, x0.size):
                 x[q] = x0[q]
-            e = eps if attempt == 0 else 0.3 * vchar
+            if attempt == 0:
+                x[:3] = x_alt[:3]
+            e = eps if attempt < 2 else 0.3 * vchar
             while True:
                 last = e <= eps
                 x, r = _newton(x, rates_fixed, passive, targets, h, px, py, seg_len, gl_s,
@@ -387,6 +411,68 @@ def solve_balance(x0, rates_fixed, passive, targets, h, px, py, seg_len, gl_s, g
         r = best_r
         torques[:] = best_tq
     return x, r
+
+
+@njit(cache=True)
+def _tangent_predict(twist, rates_old, rates_new, h, px, py, seg_len, gl_s, gl_w, coeffs,
+                     eps_rel, ext_fx, ext_fy, ext_seg, ext_s, x0):
+    """Warm start for new joint rates: the last twist plus its first-order change with the
+    rates, ``x0 = twist + dx/drates (rates_new - rates_old)`` with ``dx/drates = -J_x^-1 J_r``
+    at (twist, rates_old) on the current shape. The balance is homogeneous of degree one in
+    (twist, rates) but far from linear in the rates' direction; when a command switch (or a
+    servo leaving saturation) turns the joint rates, scaling the last twist by the rates' size
+    is a poor start. Returns False (x0 untouched) when the Jacobian is singular."""
+    nf = rates_old.size
+    length = seg_len.sum()
+    fscale = (abs(coeffs[0]) + abs(coeffs[1]) + abs(coeffs[2])) * length + 1e-30
+    mscale = fscale * length
+    vchar = 0.0
+    for j in range(nf):
+        vchar = max(vchar, abs(rates_old[j]) * length, abs(rates_new[j]) * length)
+    if vchar == 0.0:
+        return False
+    eps = eps_rel * vchar
+    # every joint whose rate changes is an unknown column of the Jacobian
+    nmove = 0
+    for j in range(nf):
+        if rates_new[j] != rates_old[j]:
+            nmove += 1
+    if nmove == 0:
+        return False
+    passive = np.zeros(nmove, dtype=np.int64)
+    q = 0
+    for j in range(nf):
+        if rates_new[j] != rates_old[j]:
+            passive[q] = j
+            q += 1
+    n = 3 + nmove
+    x = np.zeros(n)
+    x[:3] = twist[:3]
+    for q in range(nmove):
+        x[3 + q] = rates_old[passive[q]]
+    res = np.zeros(n)
+    jac = np.zeros((n, n))
+    torques = np.zeros(nf)
+    _system(x, rates_old, passive, np.zeros(nmove), h, px, py, seg_len, gl_s, gl_w, coeffs,
+            eps, ext_fx, ext_fy, ext_seg, ext_s, fscale, mscale, torques, res, jac, True)
+    a = np.zeros((3, 3))
+    b = np.zeros(3)
+    for i in range(3):
+        for c in range(3):
+            a[i, c] = jac[i, c]
+        acc = 0.0
+        for q in range(nmove):
+            acc += jac[i, 3 + q] * (rates_new[passive[q]] - rates_old[passive[q]])
+        b[i] = -acc
+    dx, ok = _solve_linear(a, b)
+    if not ok:
+        return False
+    for i in range(3):
+        if not math.isfinite(dx[i]):
+            return False
+    for i in range(3):
+        x0[i] = twist[i] + dx[i]
+    return True
 
 
 @njit(cache=True)
@@ -471,7 +557,7 @@ def _limit_torques(x, resid, n, motor_joint, torque_limit, torques, rates, h, px
         trial_rates = rates0.copy()
         xsol, r = solve_balance(xs, trial_rates, passive, targets, h, px, py, seg_len, gl_s,
                                 gl_w, coeffs, eps, efx, efy, ext_seg, ext_s, torques, stats,
-                                3.0 * vmax)
+                                3.0 * vmax, np.zeros(0))
         if r > 1e-8:
             # no consistent solution with these joints stalled (the medium would back-drive
             # them faster than 3x the servo speed): keep the last consistent state
@@ -535,6 +621,8 @@ def run(state_t, servo, joint, pose, twist, cmd_t, cmd, t_end, dt, tau, vmax, ba
     x0 = np.zeros(3)
     prev_twist = np.zeros(3)
     have_prev = False
+    prev_new_frame = False
+    prev_rates = np.zeros(m - 1)
     prev_rnorm = 0.0
     while t < t_end - 1e-12:
         h_step = min(dt, t_end - t)
@@ -563,14 +651,19 @@ def run(state_t, servo, joint, pose, twist, cmd_t, cmd, t_end, dt, tau, vmax, ba
         for j in range(m - 1):
             rnorm += rates[j] * rates[j]
         rnorm = math.sqrt(rnorm)
-        for i in range(3):
-            if new_frame or not have_prev:
-                x0[i] = twist[i] * (rnorm / prev_rnorm if prev_rnorm > 0.0 else 1.0)
-            else:
+        # (linear extrapolation only from two steps of the same frame: across a command
+        # switch it doubled the jump and started Newton far off)
+        if have_prev and not (new_frame or prev_new_frame):
+            for i in range(3):
                 x0[i] = 2.0 * twist[i] - prev_twist[i]
+        elif not (have_prev and _tangent_predict(twist, prev_rates, rates, h, px, py, seg_len,
+                                                 gl_s, gl_w, coeffs, eps, efx, efy, ext_seg,
+                                                 ext_s, x0)):
+            for i in range(3):
+                x0[i] = twist[i] * (rnorm / prev_rnorm if prev_rnorm > 0.0 else 1.0)
         x, resid = solve_balance(x0, rates, no_passive, no_targets, h, px, py, seg_len, gl_s,
                                  gl_w, coeffs, eps, efx, efy, ext_seg, ext_s, torques, stats,
-                                 3.0 * vmax)
+                                 3.0 * vmax, twist)
         if torque_limit < np.inf:
             x, resid = _limit_torques(x, resid, n, motor_joint, torque_limit, torques, rates,
                                       h, px, py, seg_len, gl_s, gl_w, coeffs, eps, efx, efy,
@@ -599,6 +692,8 @@ def run(state_t, servo, joint, pose, twist, cmd_t, cmd, t_end, dt, tau, vmax, ba
             prev_twist[i] = twist[i]
             twist[i] = x[i]
         have_prev = True
+        prev_new_frame = new_frame
+        prev_rates[:] = rates
         prev_rnorm = 0.0
         for j in range(m - 1):
             prev_rnorm += rates[j] * rates[j]
