@@ -10,7 +10,11 @@ Both codes start from the identical sphere list (written as a LIGGGHTS data file
 
 Needs the Debian packages ``liggghts`` and ``openmpi-bin``
 (``apt-get update && apt-get install -y liggghts openmpi-bin``). Prints one table of
-particle-steps per second and, with ``--json``, a JSON object.
+particle-steps per second and, with ``--json``, a JSON object. For each run it also gives the
+load average just before it, the CPU seconds the whole process used (settling included: both
+codes do the same steps, so CPU per step is comparable even on a host shared with other jobs)
+and LIGGGHTS's own breakdown of its timed run (Pair / Neigh / Comm / Outpt / Other ms per step;
+"Other" holds the fixes: walls, integration, gravity).
 
 LIGGGHTS's Hertz model takes material properties, not k: we convert k = 4/3 E* sqrt(R*)
 with R* of the mean pair (d/4) and nu = 0.3, i.e. the same stiffness as ours for the mean pair;
@@ -23,6 +27,8 @@ import json
 import math
 import os
 import re
+import resource
+import shlex
 import shutil
 import subprocess
 import sys
@@ -80,8 +86,24 @@ def write_data_file(path: Path, x, rad, density: float, box, top: float) -> None
     path.write_text("\n".join(lines) + "\n")
 
 
+def _children_cpu() -> float:
+    ru = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return ru.ru_utime + ru.ru_stime
+
+
+def liggghts_breakdown(log: str) -> dict:
+    """ms per step of each part of LIGGGHTS's last run, and its neighbour-list builds."""
+    tail = log[log.rindex("Loop time"):]
+    steps = int(re.search(r"for (\d+) steps", tail).group(1))
+    out = {k.lower(): float(v) / steps * 1e3 for k, v in
+           re.findall(r"(Pair|Neigh|Comm|Outpt|Modify|Other)\s+time \(%\) = ([0-9.eE+-]+)", tail)}
+    builds = re.search(r"Neighbor list builds = (\d+)", tail)
+    out["neighbor_builds"] = int(builds.group(1)) if builds else None
+    return out
+
+
 def run_liggghts(procs: int, particles: int, settle: int, steps: int, workdir: Path,
-                 bed: str | None = None) -> dict:
+                 bed: str | None = None, mpirun_args: str = "") -> dict:
     """Run LIGGGHTS on ``procs`` MPI ranks; returns its timing of the ``steps`` run.
     ``bed``: start from the spheres of a saved (settled) bed instead of the lattice."""
     from sim_node.dem.bed import standard_bed
@@ -101,10 +123,14 @@ def run_liggghts(procs: int, particles: int, settle: int, steps: int, workdir: P
         lx=p.container[0], ly=p.container[1], settle=settle, steps=steps))
     cmd = ["liggghts", "-in", "in.bed", "-log", "log.liggghts", "-echo", "none", "-screen", "none"]
     if procs > 1 or shutil.which("mpirun"):
-        cmd = ["mpirun", "--allow-run-as-root", "--oversubscribe", "-np", str(procs)] + cmd
+        cmd = (["mpirun", "--allow-run-as-root", "--oversubscribe", "-np", str(procs)]
+               + shlex.split(mpirun_args) + cmd)
+    load = os.getloadavg()[0]
+    cpu0 = _children_cpu()
     t0 = time.perf_counter()
     res = subprocess.run(cmd, cwd=workdir, capture_output=True, text=True)
     wall_total = time.perf_counter() - t0
+    cpu = _children_cpu() - cpu0
     log = (workdir / "log.liggghts").read_text() if (workdir / "log.liggghts").exists() else ""
     loops = re.findall(r"Loop time of ([0-9.eE+-]+) on (\d+) procs for (\d+) steps with (\d+) atoms", log)
     if res.returncode != 0 or len(loops) < 2:
@@ -113,7 +139,9 @@ def run_liggghts(procs: int, particles: int, settle: int, steps: int, workdir: P
     wall, nprocs, nsteps, atoms = float(loops[-1][0]), int(loops[-1][1]), int(loops[-1][2]), int(loops[-1][3])
     return {"code": f"LIGGGHTS 3.8, {nprocs} rank(s)", "particles": atoms, "steps": nsteps,
             "wall_s": wall, "particle_steps_per_s": atoms * nsteps / wall, "threads": nprocs,
-            "settle_wall_s": float(loops[0][0]), "process_wall_s": wall_total}
+            "settle_wall_s": float(loops[0][0]), "process_wall_s": wall_total,
+            "process_cpu_s": cpu, "cpu_ns_per_particle_step": cpu / (atoms * (settle + nsteps)) * 1e9,
+            "load_before": load, "breakdown_ms_per_step": liggghts_breakdown(log)}
 
 
 def run_ours(particles: int, settle: int, steps: int, threads: int, bed: str | None = None) -> dict:
@@ -123,11 +151,17 @@ def run_ours(particles: int, settle: int, steps: int, threads: int, bed: str | N
            "--steps", str(steps), "--settle-steps", str(settle), "--threads", str(threads), "--json"]
     if bed:
         cmd += ["--bed", bed]
+    load = os.getloadavg()[0]
+    cpu0 = _children_cpu()
     res = subprocess.run(cmd, capture_output=True, text=True)
+    cpu = _children_cpu() - cpu0
     if res.returncode != 0:
         raise RuntimeError(f"sandswim bench dem failed:\n{res.stderr[-3000:]}")
     out = json.loads(res.stdout.strip().splitlines()[-1])
     out["code"] = f"sandswim (numba), {out['threads']} thread(s)"
+    out["process_cpu_s"] = cpu  # includes start-up and loading the compiled kernels
+    out["cpu_ns_per_particle_step"] = cpu / (out["particles"] * (settle + steps)) * 1e9
+    out["load_before"] = load
     return out
 
 
@@ -137,7 +171,13 @@ def main(argv=None) -> int:
     ap.add_argument("--settle-steps", type=int, default=30000, help="untimed settling steps (default 30000)")
     ap.add_argument("--steps", type=int, default=10000, help="timed steps after settling (default 10000)")
     ap.add_argument("--ranks", default="1,2", help="LIGGGHTS MPI rank counts to run (default 1,2)")
-    ap.add_argument("--threads", type=int, default=2, help="our threads (default 2)")
+    ap.add_argument("--threads", default="2",
+                    help="our thread counts to run, comma-separated (default 2; e.g. 1,2)")
+    ap.add_argument("--mpirun-args", default="",
+                    help="extra mpirun options for LIGGGHTS, e.g. '--bind-to none' (OpenMPI binds "
+                         "each rank to a core by default) or '--mca mpi_yield_when_idle 1'")
+    ap.add_argument("--ours-first", action="store_true",
+                    help="run our engine before LIGGGHTS (default after)")
     ap.add_argument("--bed", default=None,
                     help="start both codes from this saved bed (sandswim bench dem --save) "
                          "instead of pouring the lattice")
@@ -146,6 +186,18 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
 
     results = []
+
+    def report(r):
+        print(f"  {r['code']}: {r['particle_steps_per_s']:.3g} particle-steps/s "
+              f"(load before {r['load_before']:.2f})", file=sys.stderr, flush=True)
+
+    def ours():
+        for th in [int(t) for t in str(args.threads).split(",") if t]:
+            results.append(run_ours(args.particles, args.settle_steps, args.steps, th, args.bed))
+            report(results[-1])
+
+    if args.ours_first:
+        ours()
     if not args.skip_liggghts:
         if not shutil.which("liggghts"):
             print("liggghts not found: apt-get update && apt-get install -y liggghts openmpi-bin",
@@ -154,22 +206,28 @@ def main(argv=None) -> int:
         for procs in [int(r) for r in args.ranks.split(",") if r]:
             with tempfile.TemporaryDirectory(prefix="liggghts-") as tmp:
                 results.append(run_liggghts(procs, args.particles, args.settle_steps, args.steps,
-                                            Path(tmp), args.bed))
-                print(f"  {results[-1]['code']}: {results[-1]['particle_steps_per_s']:.3g} particle-steps/s",
-                      file=sys.stderr, flush=True)
-    results.append(run_ours(args.particles, args.settle_steps, args.steps, args.threads, args.bed))
-    print(f"  {results[-1]['code']}: {results[-1]['particle_steps_per_s']:.3g} particle-steps/s",
-          file=sys.stderr, flush=True)
+                                            Path(tmp), args.bed, args.mpirun_args))
+                report(results[-1])
+    if not args.ours_first:
+        ours()
 
     print(f"\n{'saved bed ' + args.bed if args.bed else 'standard bed'}, {results[-1]['particles']} spheres, settle {args.settle_steps} steps, "
-          f"timed {args.steps} steps, load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
-    print(f"{'code':40s} {'wall_s':>9s} {'particle-steps/s':>17s}")
+          f"timed {args.steps} steps, load average now {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
+    print(f"{'code':36s} {'load':>5s} {'wall_s':>8s} {'particle-steps/s':>17s} {'CPU ns/p-step':>14s}")
     for r in results:
-        print(f"{r['code']:40s} {r['wall_s']:9.2f} {r['particle_steps_per_s']:17.3g}")
+        print(f"{r['code']:36s} {r['load_before']:5.2f} {r['wall_s']:8.2f} {r['particle_steps_per_s']:17.3g} "
+              f"{r['cpu_ns_per_particle_step']:14.0f}")
+    for r in results:
+        if "breakdown_ms_per_step" in r:
+            b = r["breakdown_ms_per_step"]
+            print(f"  {r['code']} timed run, ms/step: " + ", ".join(
+                f"{k} {v:.2f}" for k, v in b.items() if k != "neighbor_builds")
+                + f"; neighbour builds {b['neighbor_builds']}")
     lig2 = [r for r in results if r["code"].startswith("LIGGGHTS") and r["threads"] == 2]
-    if lig2:
-        ratio = results[-1]["particle_steps_per_s"] / lig2[0]["particle_steps_per_s"]
-        print(f"ours / LIGGGHTS 2 ranks = {ratio:.2f} (target >= 2)")
+    for r in results:
+        if lig2 and r["code"].startswith("sandswim"):
+            ratio = r["particle_steps_per_s"] / lig2[0]["particle_steps_per_s"]
+            print(f"{r['code']} / LIGGGHTS 2 ranks = {ratio:.2f} (target >= 2)")
     if args.json:
         print(json.dumps(results))
     return 0

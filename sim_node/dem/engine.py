@@ -200,10 +200,12 @@ class DemSystem:
     def rebuild(self) -> None:
         """Re-sort the particles in cell order and rebuild the half neighbour list (keeps history)."""
         p = self.params
-        rmax = float(self.rad.max()) if len(self.rad) else p.diameter / 2
+        if len(self.x):
+            lo, hi, rmax = K.bounds(self.x, self.rad)
+            lo, hi = lo - 1e-9, hi + 1e-9
+        else:
+            lo, hi, rmax = np.zeros(3), np.ones(3), p.diameter / 2
         cell = 2.0 * rmax + p.skin
-        lo = self.x.min(axis=0) - 1e-9 if len(self.x) else np.zeros(3)
-        hi = self.x.max(axis=0) + 1e-9 if len(self.x) else np.ones(3)
         dims = np.maximum(1, np.floor((hi - lo) / cell).astype(np.int64))
         # cap the grid so that a few escaped particles cannot make it huge
         while dims.prod() > 8 * max(len(self.x), 1) + 64:
@@ -218,18 +220,22 @@ class DemSystem:
         inv_order = np.empty_like(order)
         inv_order[order] = np.arange(len(order))
         old_nbr, old_nn, old_hist = self.nbr, self.nn, self.hist
+        n = len(self.x)
         for name in ("x", "v", "w", "rad", "inv_m", "inv_i", "ids", "whist", "bhist"):
-            setattr(self, name, np.ascontiguousarray(getattr(self, name)[order]))
+            a = np.ascontiguousarray(getattr(self, name))
+            if n and a.size:
+                setattr(self, name, K.take_rows(a.reshape(n, -1), order).reshape(a.shape))
         stride = self.nbr.shape[1]
         while True:
-            nbr = np.zeros((len(self.x), stride), np.int32)
+            # slots s >= nn[i] are never read: no need to clear them
+            nbr = np.empty((len(self.x), stride), np.int32)
             nn = np.zeros(len(self.x), np.int32)
             most = K.build_half_list(self.x, self.rad, lo, cell, dims, cstride, cell_start, p.skin,
                                      nbr, nn)
             if most <= stride:
                 break
             stride = int(most + 4)
-        hist = np.zeros((len(self.x), stride, 3))
+        hist = np.empty((len(self.x), stride, 3))
         K.transfer_history(order, inv_order, nbr, nn, hist, old_nbr, old_nn, old_hist)
         self.nbr, self.nn, self.hist = nbr, nn, hist
         self._chunk_layout()
@@ -280,12 +286,7 @@ class DemSystem:
         done = 0
         empty_trace = np.zeros((0, max(len(self.bodies), 1), 6))
         numba.set_num_threads(self.threads)
-        # hand the force-loop chunks to the threads one at a time (dynamic load balance)
-        old_chunksize = numba.set_parallel_chunksize(1)
-        try:
-            self._run_loop(steps, bar, trace, empty_trace)
-        finally:
-            numba.set_parallel_chunksize(old_chunksize)
+        self._run_loop(steps, bar, trace, empty_trace)
         if bar is not None:
             bar.close()
         if not np.isfinite(self.x).all():
@@ -299,16 +300,13 @@ class DemSystem:
             if bar is not None:
                 chunk = min(chunk, 500)
             tr = empty_trace if trace is None else trace[done:]
-            n_done, reason = K.advance(
-                chunk, self.x, self.v, self.w, self.rad, self.inv_m, self.inv_i, self.x_ref,
-                self.nbr, self.nn, self.hist, self.f, self.t, self.hf, self.ht, self.cb,
-                self.hoff, self.whist,
-                self.wall_lo, self.wall_hi, self.wall_on, self.wall_force, self.wall_force_sum,
-                self.bshape, self.bhalf, self.brot, self.bcen, self.bvel, self.bomega,
-                self.bfree, self.bmass, self.breach, self.bdisp,
-                self.cand, self.cand_body, self.ncand, self.cand_f, self.bhist,
-                self.bforce_chunks, self.bforce, self.bforce_sum, tr, p.gravity, p.k, p.G_n, p.kt,
-                p.G_t, p.mu_pp, p.mu_pb, p.mu_pw, p.dt, p.skin, self.max_disp2)
+            # hand the force-loop chunks to the threads one at a time (dynamic load balance;
+            # only here: the rebuild's loops over particles want the default static split)
+            old_chunksize = numba.set_parallel_chunksize(1)
+            try:
+                n_done, reason = self._advance(chunk, tr)
+            finally:
+                numba.set_parallel_chunksize(old_chunksize)
             done += n_done
             self.steps += n_done
             self.time += n_done * p.dt
@@ -320,6 +318,19 @@ class DemSystem:
                 self._build_candidates()
             if not np.isfinite(self.x[:8]).all():
                 raise FloatingPointError("DEM state became non-finite (time step too long?)")
+
+    def _advance(self, chunk: int, tr: np.ndarray):
+        p = self.params
+        return K.advance(
+            chunk, self.x, self.v, self.w, self.rad, self.inv_m, self.inv_i, self.x_ref,
+            self.nbr, self.nn, self.hist, self.f, self.t, self.hf, self.ht, self.cb,
+            self.hoff, self.whist,
+            self.wall_lo, self.wall_hi, self.wall_on, self.wall_force, self.wall_force_sum,
+            self.bshape, self.bhalf, self.brot, self.bcen, self.bvel, self.bomega,
+            self.bfree, self.bmass, self.breach, self.bdisp,
+            self.cand, self.cand_body, self.ncand, self.cand_f, self.bhist,
+            self.bforce_chunks, self.bforce, self.bforce_sum, tr, p.gravity, p.k, p.G_n, p.kt,
+            p.G_t, p.mu_pp, p.mu_pb, p.mu_pw, p.dt, p.skin, self.max_disp2)
 
     # ------------------------------------------------------------------ diagnostics
     @property

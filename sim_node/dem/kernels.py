@@ -636,9 +636,13 @@ def build_half_list(x, rad, origin, cell, dims, cstride, cell_start, skin, nbr, 
     maxn = nbr.shape[1]
     counts = np.zeros(n, np.int64)
     for i in prange(n):
-        cx = min(max(int((x[i, 0] - origin[0]) / cell), 0), dims[0] - 1)
-        cy = min(max(int((x[i, 1] - origin[1]) / cell), 0), dims[1] - 1)
-        cz = min(max(int((x[i, 2] - origin[2]) / cell), 0), dims[2] - 1)
+        xi = x[i, 0]
+        yi = x[i, 1]
+        zi = x[i, 2]
+        rsk = rad[i] + skin
+        cx = min(max(int((xi - origin[0]) / cell), 0), dims[0] - 1)
+        cy = min(max(int((yi - origin[1]) / cell), 0), dims[1] - 1)
+        cz = min(max(int((zi - origin[2]) / cell), 0), dims[2] - 1)
         m = 0
         for ddz in range(-1, 2):
             zz = cz + ddz
@@ -654,10 +658,10 @@ def build_half_list(x, rad, origin, cell, dims, cstride, cell_start, skin, nbr, 
                         continue
                     c = xx * cstride[0] + yy * cstride[1] + zz * cstride[2]
                     for j in range(max(cell_start[c], i + 1), cell_start[c + 1]):
-                        dx = x[i, 0] - x[j, 0]
-                        dy = x[i, 1] - x[j, 1]
-                        dz = x[i, 2] - x[j, 2]
-                        cut = rad[i] + rad[j] + skin
+                        dx = xi - x[j, 0]
+                        dy = yi - x[j, 1]
+                        dz = zi - x[j, 2]
+                        cut = rsk + rad[j]
                         if dx * dx + dy * dy + dz * dz < cut * cut:
                             if m < maxn:
                                 nbr[i, m] = j
@@ -665,6 +669,32 @@ def build_half_list(x, rad, origin, cell, dims, cstride, cell_start, skin, nbr, 
         counts[i] = m
         nn[i] = min(m, maxn)
     return counts.max() if n > 0 else 0
+
+
+@njit(cache=True)
+def bounds(x, rad):
+    """Bounding box (lo, hi) of the centres and the largest radius, in one pass."""
+    lo = np.full(3, np.inf)
+    hi = np.full(3, -np.inf)
+    rmax = 0.0
+    for i in range(x.shape[0]):
+        for a in range(3):
+            lo[a] = min(lo[a], x[i, a])
+            hi[a] = max(hi[a], x[i, a])
+        rmax = max(rmax, rad[i])
+    return lo, hi, rmax
+
+
+@njit(cache=True, parallel=True)
+def take_rows(a, order):
+    """``a[order]`` for a C-contiguous 2-D array (parallel gather)."""
+    out = np.empty_like(a)
+    m = a.shape[1]
+    for i in prange(order.shape[0]):
+        o = order[i]
+        for q in range(m):
+            out[i, q] = a[o, q]
+    return out
 
 
 @njit(cache=True, parallel=True)
