@@ -102,7 +102,7 @@ class DemSystem:
 
     def __init__(self, positions, radii, params: DemParams | None = None, velocities=None,
                  bodies: list[Body] | None = None, walls: bool = True, threads: int | None = None,
-                 check_dt: bool = True):
+                 check_dt: bool = True, chunks: int | None = None):
         self.params = params or DemParams()
         if check_dt:
             self.params.check_time_step()
@@ -113,7 +113,9 @@ class DemSystem:
         # small systems run on one thread: the per-step cost of waking threads would dominate
         self.threads = int(threads or (numba.config.NUMBA_NUM_THREADS if n >= SERIAL_BELOW else 1))
         numba.set_num_threads(self.threads)
-        self.nchunks = 1 if self.threads == 1 else CHUNKS_PER_THREAD * self.threads
+        #: force-loop chunks (at most; fewer for tiny systems): ``chunks`` or CHUNKS_PER_THREAD
+        #: per thread (one for a single thread)
+        self.nchunks = int(chunks or (1 if self.threads == 1 else CHUNKS_PER_THREAD * self.threads))
         self.x = x.copy()
         self.v = np.zeros((n, 3)) if velocities is None else np.ascontiguousarray(velocities, float).copy()
         self.w = np.zeros((n, 3))
@@ -372,7 +374,7 @@ class DemSystem:
 
     @classmethod
     def load(cls, path: str | Path, params: DemParams | None = None, bodies=None,
-             threads: int | None = None) -> "DemSystem":
+             threads: int | None = None, chunks: int | None = None) -> "DemSystem":
         """Reload a state saved with :meth:`save`, contact history included."""
         path = Path(path)
         if not path.is_file():
@@ -408,7 +410,7 @@ class DemSystem:
         except Exception as exc:  # zipfile/KeyError/ValueError: a damaged or foreign file
             raise BedFileError(f"{path}: cannot read DEM bed ({type(exc).__name__}: {exc})") from None
         sys_ = cls(x, rad, params, velocities=v, bodies=saved_bodies if bodies is None else bodies,
-                   threads=threads)
+                   threads=threads, chunks=chunks)
         sys_.wall_on[:] = wall_on
         # restore per-particle state in the new (re-sorted) order
         order_ids = sys_.ids  # after the constructor's rebuild: ids index the given arrays

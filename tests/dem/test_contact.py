@@ -155,3 +155,21 @@ def test_history_survives_rebuilds_and_reordering():
     wa = np.empty_like(a.w); wa[a.ids] = a.w
     wb = np.empty_like(b.w); wb[b.ids] = b.w
     np.testing.assert_allclose(wa, wb, rtol=1e-9, atol=1e-12)
+
+
+def test_chunked_force_loop_matches_the_serial_one():
+    """The parallel force loop's chunks and halos (pairs whose partner lies beyond a chunk go to
+    its halo, added to the particle in the integrator) give the serial result, and the halos
+    are really used."""
+    from sim_node.dem import standard_bed
+
+    x, r, p = standard_bed(1500, layers=8, seed=3)
+    serial = DemSystem(x, r, p, threads=1)
+    chunked = DemSystem(x, r, p, threads=1, chunks=7)
+    assert len(chunked.cb) == 8 and chunked.hoff[-1] > 0
+    for _ in range(3):  # the lattice falls and packs: contacts, rebuilds, walls
+        serial.run(700)
+        chunked.run(700)
+    assert serial.rebuilds > 2 and np.linalg.norm(serial.v, axis=1).max() > 0.05
+    np.testing.assert_allclose(chunked.positions_by_id(), serial.positions_by_id(), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(chunked.wall_force_sum, serial.wall_force_sum, rtol=1e-9)
