@@ -292,7 +292,7 @@ def _newton(x0, rates_fixed, passive, targets, h, px, py, seg_len, gl_s, gl_w, c
     for it in range(max_it):
         if r0 < _NEWTON_TOL:
             break
-        if it > 0 and it % _STALL_IT == 0:
+        if passive.size == 0 and it > 0 and it % _STALL_IT == 0:
             # far from the solution the residual of the rate-independent law is nearly flat
             # and (all but) homogeneous of degree 0 in the twist: Newton then creeps towards
             # infinite body speed with a residual that barely falls. Give up early (the
@@ -417,54 +417,46 @@ def solve_balance(x0, rates_fixed, passive, targets, h, px, py, seg_len, gl_s, g
 def _tangent_predict(twist, rates_old, rates_new, h, px, py, seg_len, gl_s, gl_w, coeffs,
                      eps_rel, ext_fx, ext_fy, ext_seg, ext_s, x0):
     """Warm start for new joint rates: the last twist plus its first-order change with the
-    rates, ``x0 = twist + dx/drates (rates_new - rates_old)`` with ``dx/drates = -J_x^-1 J_r``
-    at (twist, rates_old) on the current shape. The balance is homogeneous of degree one in
-    (twist, rates) but far from linear in the rates' direction; when a command switch (or a
-    servo leaving saturation) turns the joint rates, scaling the last twist by the rates' size
-    is a poor start. Returns False (x0 untouched) when the Jacobian is singular."""
+    rates, ``x0 = twist - J_x^-1 (J_r (rates_new - rates_old))`` at (twist, rates_old) on the
+    current shape (J_r times the rate change by a finite difference: one extra evaluation,
+    whatever the number of joints). The balance is homogeneous of degree one in (twist, rates)
+    but far from linear in the rates' direction; when a command switch (or saturation) turns
+    the joint rates, scaling the last twist by the rates' size is a poor start. Returns False
+    (x0 untouched) when there is nothing to predict or the Jacobian is singular."""
     nf = rates_old.size
     length = seg_len.sum()
     fscale = (abs(coeffs[0]) + abs(coeffs[1]) + abs(coeffs[2])) * length + 1e-30
     mscale = fscale * length
     vchar = 0.0
+    dmax = 0.0
     for j in range(nf):
         vchar = max(vchar, abs(rates_old[j]) * length, abs(rates_new[j]) * length)
-    if vchar == 0.0:
+        dmax = max(dmax, abs(rates_new[j] - rates_old[j]))
+    if vchar == 0.0 or dmax == 0.0:
         return False
     eps = eps_rel * vchar
-    # every joint whose rate changes is an unknown column of the Jacobian
-    nmove = 0
-    for j in range(nf):
-        if rates_new[j] != rates_old[j]:
-            nmove += 1
-    if nmove == 0:
-        return False
-    passive = np.zeros(nmove, dtype=np.int64)
-    q = 0
-    for j in range(nf):
-        if rates_new[j] != rates_old[j]:
-            passive[q] = j
-            q += 1
-    n = 3 + nmove
-    x = np.zeros(n)
-    x[:3] = twist[:3]
-    for q in range(nmove):
-        x[3 + q] = rates_old[passive[q]]
-    res = np.zeros(n)
-    jac = np.zeros((n, n))
+    no_passive = np.zeros(0, dtype=np.int64)
+    no_targets = np.zeros(0)
+    x = np.zeros(3)
+    x[:] = twist[:3]
+    res = np.zeros(3)
+    jac = np.zeros((3, 3))
+    res2 = np.zeros(3)
+    jac2 = np.zeros((3, 3))
     torques = np.zeros(nf)
-    _system(x, rates_old, passive, np.zeros(nmove), h, px, py, seg_len, gl_s, gl_w, coeffs,
+    _system(x, rates_old, no_passive, no_targets, h, px, py, seg_len, gl_s, gl_w, coeffs,
             eps, ext_fx, ext_fy, ext_seg, ext_s, fscale, mscale, torques, res, jac, True)
-    a = np.zeros((3, 3))
+    # step of 1e-3 eps in element speed: inside the smooth (regularised) zone of every element
+    delta = 1e-3 * eps / (length * dmax)
+    r2 = rates_old.copy()
+    for j in range(nf):
+        r2[j] += delta * (rates_new[j] - rates_old[j])
+    _system(x, r2, no_passive, no_targets, h, px, py, seg_len, gl_s, gl_w, coeffs,
+            eps, ext_fx, ext_fy, ext_seg, ext_s, fscale, mscale, torques, res2, jac2, False)
     b = np.zeros(3)
     for i in range(3):
-        for c in range(3):
-            a[i, c] = jac[i, c]
-        acc = 0.0
-        for q in range(nmove):
-            acc += jac[i, 3 + q] * (rates_new[passive[q]] - rates_old[passive[q]])
-        b[i] = -acc
-    dx, ok = _solve_linear(a, b)
+        b[i] = -(res2[i] - res[i]) / delta
+    dx, ok = _solve_linear(jac, b)
     if not ok:
         return False
     for i in range(3):
@@ -516,28 +508,56 @@ def _se2_step(pose, u, w, om, dt):
 def _limit_torques(x, resid, n, motor_joint, torque_limit, torques, rates, h, px, py, seg_len,
                    gl_s, gl_w, coeffs, eps, efx, efy, ext_seg, ext_s, stats, vmax, servo,
                    joint, new_servo, new_joint, h_step):
-    """Servo torque limit: a motor whose joint needs more than ``torque_limit`` holds exactly
-    the limit and its joint moves at whatever rate the medium allows (solved with the body).
-    Joints are added while some still exceed the limit. The stalled servo turns with its joint.
-    Updates rates, new_servo, new_joint (motor order) in place; returns (twist, residual)."""
+    """Servo torque limit (a complementarity problem, solved by an active set): every motor
+    either follows its servo with |torque| <= limit, or holds exactly +-limit and its joint
+    moves at whatever rate the medium allows, lagging the servo (for torque +limit the joint
+    turns no faster than the servo wants, for -limit no slower). One joint at a time joins the
+    set (the most overloaded one) or leaves it (one that would run ahead of its servo), each
+    change solved with the body; joints interact (stalling a mid-body joint unloads its
+    neighbours), so adding every overloaded joint at once asked for torques no motion gives.
+    The stalled servo turns with its joint. Updates rates, new_servo, new_joint (motor order)
+    in place; returns (twist, residual)."""
     is_sat = np.zeros(n, dtype=np.bool_)
     sign = np.zeros(n)
-    xsol = x.copy()
     rates0 = rates.copy()
-    good_rates = rates.copy()
-    good_x = x.copy()
-    good_resid = resid
-    good_tq = torques.copy()
-    for _round in range(n):
-        added = False
+    cur_rates = rates.copy()
+    cur_x = np.zeros(3)
+    cur_x[:] = x[:3]
+    cur_tq = torques.copy()
+    cur_r = resid
+    tol = torque_limit * 1e-9
+    # back-driving bound: the medium may turn a stalled joint faster than its servo would
+    rate_bound = 3.0 * vmax
+    for j in range(rates0.size):
+        rate_bound = max(rate_bound, 3.0 * abs(rates0[j]))
+    rtol = 1e-9 * (rate_bound + 1.0)
+    for _round in range(4 * n + 4):
+        # a stalled joint running ahead of its servo is not torque limited: release the worst
+        rel = -1
+        worst = rtol
         for i in range(n):
-            tq = torques[motor_joint[i] - 1]
-            if not is_sat[i] and abs(tq) > torque_limit * (1.0 + 1e-9):
-                is_sat[i] = True
-                sign[i] = 1.0 if tq > 0.0 else -1.0
-                added = True
-        if not added:
+            if is_sat[i]:
+                j = motor_joint[i] - 1
+                ahead = (cur_rates[j] - rates0[j]) * sign[i]
+                if ahead > worst:
+                    worst = ahead
+                    rel = i
+        add = -1
+        if rel < 0:
+            worst = torque_limit + tol
+            for i in range(n):
+                if not is_sat[i]:
+                    tq = abs(cur_tq[motor_joint[i] - 1])
+                    if tq > worst:
+                        worst = tq
+                        add = i
+        if rel < 0 and add < 0:
             break
+        if rel >= 0:
+            is_sat[rel] = False
+        else:
+            is_sat[add] = True
+            sign[add] = 1.0 if cur_tq[motor_joint[add] - 1] > 0.0 else -1.0
         n_sat = 0
         for i in range(n):
             if is_sat[i]:
@@ -545,43 +565,42 @@ def _limit_torques(x, resid, n, motor_joint, torque_limit, torques, rates, h, px
         passive = np.zeros(n_sat, dtype=np.int64)
         targets = np.zeros(n_sat)
         xs = np.zeros(3 + n_sat)
-        xs[:3] = good_x[:3]
+        xs[:3] = cur_x
         q = 0
         for i in range(n):
             if is_sat[i]:
                 j = motor_joint[i] - 1
                 passive[q] = j
                 targets[q] = sign[i] * torque_limit
-                xs[3 + q] = good_rates[j]
+                xs[3 + q] = cur_rates[j]
                 q += 1
         trial_rates = rates0.copy()
         xsol, r = solve_balance(xs, trial_rates, passive, targets, h, px, py, seg_len, gl_s,
                                 gl_w, coeffs, eps, efx, efy, ext_seg, ext_s, torques, stats,
-                                3.0 * vmax, np.zeros(0))
+                                rate_bound, x)
         if r > 1e-8:
-            # no consistent solution with these joints stalled (the medium would back-drive
-            # them faster than 3x the servo speed): keep the last consistent state
+            # no consistent solution with this set within the back-driving bound: stop with
+            # the last consistent state
+            if rel >= 0:
+                is_sat[rel] = True
+            else:
+                is_sat[add] = False
             break
-        q = 0
-        for i in range(n):
-            if is_sat[i]:
-                trial_rates[passive[q]] = xsol[3 + q]
-                q += 1
-        good_rates[:] = trial_rates
-        good_x = xsol[:3].copy()
-        good_resid = r
-        good_tq[:] = torques
-    rates[:] = good_rates
-    torques[:] = good_tq
+        for q in range(n_sat):
+            trial_rates[passive[q]] = xsol[3 + q]
+        cur_rates[:] = trial_rates
+        cur_x[:] = xsol[:3]
+        cur_r = r
+        cur_tq[:] = torques
+    rates[:] = cur_rates
+    torques[:] = cur_tq
     for i in range(n):
         j = motor_joint[i] - 1
         if rates[j] != rates0[j]:
             moved = rates[j] * h_step
             new_servo[i] = servo[i] + moved
             new_joint[i] = joint[i] + moved
-    xsol = good_x
-    resid = good_resid
-    return xsol[:3].copy(), resid
+    return cur_x.copy(), cur_r
 
 
 @njit(cache=True)

@@ -12,6 +12,7 @@ Lengths in m, angles in rad.
 """
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -120,12 +121,23 @@ class RFTMedium:
                          self.cot_gamma0, self.name)
 
 
+@functools.lru_cache(maxsize=32)
+def _cached_preset(name: str) -> tuple:
+    return tuple(load_preset(name).items())
+
+
+def _preset(name: str) -> dict:
+    """The preset mapping, parsed once per process (a YAML parse per simulated run cost
+    ~5 ms, as much as a second of simulated swimming)."""
+    return dict(_cached_preset(name))
+
+
 def medium_from_preset(name: str, robot_depth: float | None = None,
                        robot_height: float = 0.0) -> RFTMedium:
     """The RFT medium of preset ``name``; forces scaled linearly with the depth of the body's
     mid-plane relative to the preset's (granular drag grows with depth like a hydrostatic
     pressure); at the preset's depth the coefficients are used as given."""
-    p = load_preset(name)
+    p = _preset(name)
     if p.get("model", "rft") != "rft":
         raise ConfigError(f"medium.preset = {name!r} is a {p.get('model')!r} preset: the RFT "
                           f"physics needs an rft preset (use --physics dem for DEM presets)")

@@ -11,7 +11,7 @@ from typing import Iterable
 
 import numpy as np
 
-from controller.wave import WaveGenerator
+from controller.wave import WaveGenerator, spatial_phase
 from sandswim_core.config import RunConfig
 from sandswim_core.constants import FRAME_PERIOD_S
 from sandswim_core.errors import UserError
@@ -45,7 +45,13 @@ def wave_commands(cfg: RunConfig, frequency: float | None = None,
     gen.start(0.0)
     k = int(math.ceil(duration / FRAME_PERIOD_S - 1e-9))
     t = np.arange(k) * FRAME_PERIOD_S
-    return t, np.array([gen.angles(ti) for ti in t])
+    # WaveGenerator.angles(t) = clip(current_amplitude(t) * sin(k - phase(t)), lo, hi) while
+    # it runs; the scalar parts per frame, the per-joint sine for all frames at once (a
+    # Python call per frame cost ~15 ms per run, a tenth of a sim-run)
+    amp = np.array([gen.current_amplitude(ti) for ti in t])
+    phase = np.array([gen.phase(ti) for ti in t])
+    raw = amp[:, None] * np.sin(spatial_phase(w.motors, w.periods)[None, :] - phase[:, None])
+    return t, np.clip(raw, lo, hi)
 
 
 def run_wave(cfg: RunConfig, frequency: float | None = None, cycles: int = DEFAULT_CYCLES,
