@@ -2,6 +2,7 @@
 """A reduced-size DEM swim: the 7-segment robot at half size in a small bed, eta vs RFT.
 
     .venv/bin/python bench/dem_swim_reduced.py --out out/dem_swim          # ~15-30 min on 2 cores
+    nice -n 10 .venv/bin/python bench/dem_swim_reduced.py --threads 1 --out out/dem_swim  # background
     .venv/bin/python bench/dem_swim_reduced.py --scale 1 --box 1.10,0.36 --depth 0.14 \\
         --cycles 2 --out out/dem_full                                       # the full-size run
 
@@ -32,8 +33,15 @@ def main(argv=None) -> int:
     ap.add_argument("--cycles", type=int, default=1, help="measured cycles after the ramp (default 1)")
     ap.add_argument("--ramp", type=float, default=0.25, help="ramp cycles (default 0.25)")
     ap.add_argument("--pour-steps", type=int, default=20000)
+    ap.add_argument("--threads", type=int, default=None,
+                    help="numba threads (default: all cores). Use 1 for a background run at low "
+                         "priority on a busy host: every DEM step waits for all threads at its "
+                         "barriers, and a thread that is scheduled rarely then stalls the others")
     ap.add_argument("--out", required=True)
     args = ap.parse_args(argv)
+    if args.threads:
+        import os
+        os.environ["NUMBA_NUM_THREADS"] = str(args.threads)  # before numba is imported
     logging.basicConfig(level=logging.INFO, format="%(message)s")
 
     from sandswim_core.config import default_config

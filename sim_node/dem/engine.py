@@ -229,15 +229,14 @@ class DemSystem:
                 setattr(self, name, K.take_rows(a.reshape(n, -1), order).reshape(a.shape))
         stride = self.nbr.shape[1]
         while True:
-            # slots s >= nn[i] are never read: no need to clear them
-            nbr = np.empty((len(self.x), stride), np.int32)
+            nbr = np.zeros((len(self.x), stride), np.int32)
             nn = np.zeros(len(self.x), np.int32)
             most = K.build_half_list(self.x, self.rad, lo, cell, dims, cstride, cell_start, p.skin,
                                      nbr, nn)
             if most <= stride:
                 break
             stride = int(most + 4)
-        hist = np.empty((len(self.x), stride, 3))
+        hist = np.zeros((len(self.x), stride, 3))
         K.transfer_history(order, inv_order, nbr, nn, hist, old_nbr, old_nn, old_hist)
         self.nbr, self.nn, self.hist = nbr, nn, hist
         self._chunk_layout()
