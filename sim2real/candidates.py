@@ -358,14 +358,25 @@ def search_1d(problem: Problem, spec: ParamSpec, make: Callable[[float], list],
             uf, cf = us[fin], cost[fin]
             kb = int(np.argmin(cf))
             srt = np.sort(uf)
+            failed = us[~fin]
+            # the parabola through the best point and its neighbours has its minimum inside
+            # what was evaluated: take that step even when the best point is at the edge
+            inside = srt[0] + 1e-3 * span < u_new < srt[-1] - 1e-3 * span
             # the minimum at the edge of what was evaluated: step outwards (the parabola
-            # cannot extrapolate past its bracket), golden-ratio expansion up to the bound
-            if uf[kb] == srt[-1] and uf[kb] < spec.u_hi - 1e-9 * span:
+            # cannot extrapolate past its bracket), golden-ratio expansion up to the bound,
+            # but never onto or past a failed replay (halfway towards it instead)
+            if not inside and uf[kb] == srt[-1] and uf[kb] < spec.u_hi - 1e-9 * span:
                 u_new = min(uf[kb] + 1.618 * (uf[kb] - srt[-2]), spec.u_hi)
+                beyond = failed[failed > uf[kb]]
+                if beyond.size:
+                    u_new = min(u_new, 0.5 * (uf[kb] + float(beyond.min())))
                 run(u_new)
                 continue
-            if uf[kb] == srt[0] and uf[kb] > spec.u_lo + 1e-9 * span:
+            if not inside and uf[kb] == srt[0] and uf[kb] > spec.u_lo + 1e-9 * span:
                 u_new = max(uf[kb] - 1.618 * (srt[1] - uf[kb]), spec.u_lo)
+                beyond = failed[failed < uf[kb]]
+                if beyond.size:
+                    u_new = max(u_new, 0.5 * (uf[kb] + float(beyond.max())))
                 run(u_new)
                 continue
         if any(abs(u_new - v) < 2e-3 * span for v in hist):
