@@ -507,7 +507,7 @@ def _se2_step(pose, u, w, om, dt):
 @njit(cache=True)
 def _limit_torques(x, resid, n, motor_joint, torque_limit, torques, rates, h, px, py, seg_len,
                    gl_s, gl_w, coeffs, eps, efx, efy, ext_seg, ext_s, stats, vmax, servo,
-                   joint, new_servo, new_joint, h_step):
+                   joint, new_servo, new_joint, h_step, sat_sign, sat_rate, last_twist):
     """Servo torque limit (a complementarity problem, solved by an active set): every motor
     either follows its servo with |torque| <= limit, or holds exactly +-limit and its joint
     moves at whatever rate the medium allows, lagging the servo (for torque +limit the joint
@@ -516,7 +516,10 @@ def _limit_torques(x, resid, n, motor_joint, torque_limit, torques, rates, h, px
     change solved with the body; joints interact (stalling a mid-body joint unloads its
     neighbours), so adding every overloaded joint at once asked for torques no motion gives.
     The stalled servo turns with its joint. Updates rates, new_servo, new_joint (motor order)
-    in place; returns (twist, residual)."""
+    in place; returns (twist, residual). ``sat_sign`` (N,) (0 free, +-1 stalled) and
+    ``sat_rate`` (N,) carry the stalled set and its joint rates from step to step: the set
+    rarely changes between steps, so the previous one (warm-started with its rates) is tried
+    first."""
     is_sat = np.zeros(n, dtype=np.bool_)
     sign = np.zeros(n)
     rates0 = rates.copy()
@@ -525,6 +528,39 @@ def _limit_torques(x, resid, n, motor_joint, torque_limit, torques, rates, h, px
     cur_x[:] = x[:3]
     cur_tq = torques.copy()
     cur_r = resid
+    n_prev = 0
+    for i in range(n):
+        if sat_sign[i] != 0.0:
+            n_prev += 1
+    if n_prev > 0:
+        passive = np.zeros(n_prev, dtype=np.int64)
+        targets = np.zeros(n_prev)
+        xs = np.zeros(3 + n_prev)
+        xs[:3] = last_twist[:3]
+        q = 0
+        for i in range(n):
+            if sat_sign[i] != 0.0:
+                passive[q] = motor_joint[i] - 1
+                targets[q] = sat_sign[i] * torque_limit
+                xs[3 + q] = sat_rate[i]
+                q += 1
+        trial_rates = rates0.copy()
+        xsol, r = solve_balance(xs, trial_rates, passive, targets, h, px, py, seg_len, gl_s,
+                                gl_w, coeffs, eps, efx, efy, ext_seg, ext_s, torques, stats,
+                                max(3.0 * vmax, 3.0 * np.abs(rates0).max()), x)
+        if r <= 1e-8:
+            for q in range(n_prev):
+                trial_rates[passive[q]] = xsol[3 + q]
+            cur_rates[:] = trial_rates
+            cur_x[:] = xsol[:3]
+            cur_r = r
+            cur_tq[:] = torques
+            for i in range(n):
+                if sat_sign[i] != 0.0:
+                    is_sat[i] = True
+                    sign[i] = sat_sign[i]
+        else:
+            torques[:] = cur_tq
     tol = torque_limit * 1e-9
     # back-driving bound: the medium may turn a stalled joint faster than its servo would
     rate_bound = 3.0 * vmax
@@ -581,6 +617,9 @@ def _limit_torques(x, resid, n, motor_joint, torque_limit, torques, rates, h, px
         if r > 1e-8:
             # no consistent solution with this set within the back-driving bound: stop with
             # the last consistent state
+            if stats.size > 4:
+                stats[3] += 1
+                stats[4] += n_sat
             if rel >= 0:
                 is_sat[rel] = True
             else:
@@ -594,6 +633,9 @@ def _limit_torques(x, resid, n, motor_joint, torque_limit, torques, rates, h, px
         cur_tq[:] = torques
     rates[:] = cur_rates
     torques[:] = cur_tq
+    for i in range(n):
+        sat_sign[i] = sign[i] if is_sat[i] else 0.0
+        sat_rate[i] = cur_rates[motor_joint[i] - 1]
     for i in range(n):
         j = motor_joint[i] - 1
         if rates[j] != rates0[j]:
@@ -642,6 +684,8 @@ def run(state_t, servo, joint, pose, twist, cmd_t, cmd, t_end, dt, tau, vmax, ba
     have_prev = False
     prev_new_frame = False
     prev_rates = np.zeros(m - 1)
+    sat_sign = np.zeros(n)
+    sat_rate = np.zeros(n)
     prev_rnorm = 0.0
     while t < t_end - 1e-12:
         h_step = min(dt, t_end - t)
@@ -687,7 +731,7 @@ def run(state_t, servo, joint, pose, twist, cmd_t, cmd, t_end, dt, tau, vmax, ba
             x, resid = _limit_torques(x, resid, n, motor_joint, torque_limit, torques, rates,
                                       h, px, py, seg_len, gl_s, gl_w, coeffs, eps, efx, efy,
                                       ext_seg, ext_s, stats, vmax, servo, joint, new_servo,
-                                      new_joint, h_step)
+                                      new_joint, h_step, sat_sign, sat_rate, twist)
         old_pose0 = pose[0]
         old_pose1 = pose[1]
         old_pose2 = pose[2]

@@ -175,8 +175,9 @@ class Simulator:
             pose = segment_poses(self.body, self.head_pose[None], self.joint[None])[0]
             self.head_pose[:2] += np.array([x, y]) - pose[:, :2].mean(axis=0)
         self.twist = np.zeros(3 + self.n_joints)
-        #: solver work: [trial evaluations, balance solves, solves that needed continuation]
-        self.stats = np.zeros(3, dtype=np.int64)
+        #: solver work: [trial evaluations, balance solves, solves that needed continuation,
+        #: torque-limit steps left with no consistent stalled set, their stalled joints]
+        self.stats = np.zeros(5, dtype=np.int64)
 
     def effective_commands(self, commands_t: np.ndarray, commands: np.ndarray):
         """The commands as the servos see them: delayed by the latency, offsets added."""
