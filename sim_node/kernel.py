@@ -274,8 +274,8 @@ def _solve_linear(a, b):
 @njit(cache=True)
 def _newton(x0, rates_fixed, passive, targets, h, px, py, seg_len, gl_s, gl_w, coeffs, eps,
             ext_fx, ext_fy, ext_seg, ext_s, fscale, mscale, torques, max_it, stats,
-            rate_bound, vbound):
-    """Newton with backtracking; every trial point is evaluated with its Jacobian, so an
+            rate_bound, vbound, stall):
+    """Newton with backtracking (``stall``: give up early when the residual stalls); every trial point is evaluated with its Jacobian, so an
     accepted step (the usual case) costs one evaluation. ``torques`` ends consistent with x."""
     n = x0.size
     length = seg_len.sum()
@@ -292,7 +292,7 @@ def _newton(x0, rates_fixed, passive, targets, h, px, py, seg_len, gl_s, gl_w, c
     for it in range(max_it):
         if r0 < _NEWTON_TOL:
             break
-        if passive.size == 0 and it > 0 and it % _STALL_IT == 0:
+        if stall and it > 0 and it % _STALL_IT == 0:
             # far from the solution the residual of the rate-independent law is nearly flat
             # and (all but) homogeneous of degree 0 in the twist: Newton then creeps towards
             # infinite body speed with a residual that barely falls. Give up early (the
@@ -374,7 +374,7 @@ def solve_balance(x0, rates_fixed, passive, targets, h, px, py, seg_len, gl_s, g
     vbound = 2.0 * vchar + 1e-12
     x, r = _newton(x0, rates_fixed, passive, targets, h, px, py, seg_len, gl_s, gl_w, coeffs,
                    eps, ext_fx, ext_fy, ext_seg, ext_s, fscale, mscale, torques,
-                   _NEWTON_MAX_IT, stats, rate_bound, vbound)
+                   _NEWTON_MAX_IT, stats, rate_bound, vbound, passive.size == 0)
     stats[1] += 1
     if r > _NEWTON_TOL:
         stats[2] += 1
@@ -397,7 +397,8 @@ def solve_balance(x0, rates_fixed, passive, targets, h, px, py, seg_len, gl_s, g
                 x, r = _newton(x, rates_fixed, passive, targets, h, px, py, seg_len, gl_s,
                                gl_w, coeffs, max(e, eps), ext_fx, ext_fy, ext_seg, ext_s,
                                fscale, mscale, torques, _NEWTON_MAX_IT, stats, rate_bound,
-                               vbound)
+                               vbound,
+                               passive.size == 0 and attempt < 2)
                 if last:
                     break
                 e *= 0.1
