@@ -103,6 +103,41 @@ def element_jacobian(vx, vy, c, s, cs, cf, kk, eps):
     return jxx, jxy, jyx, jyy
 
 
+@njit(cache=True, inline="always")
+def _element_force_jac(vx, vy, c, s, cs, cf, cl, kk, eps):
+    """:func:`element_force` and :func:`element_jacobian` in one pass (shared terms)."""
+    vt = vx * c + vy * s
+    vn = -vx * s + vy * c
+    v2 = vt * vt + vn * vn
+    s2 = v2 + eps * eps
+    sp = math.sqrt(s2)
+    ct = vt / sp
+    sn = vn / sp
+    ft = -cf * ct
+    if cl != 0.0 and vt != 0.0:
+        ft -= cl * math.copysign(1.0, vt) * (1.0 - abs(sn)) * math.sqrt(v2) / sp
+    q = 1.0 + kk * kk * sn * sn
+    sq = math.sqrt(q)
+    fn = -(cs * kk * sn / sq + cf * sn)
+    fx = ft * c - fn * s
+    fy = ft * s + fn * c
+    s3 = s2 * sp
+    dct_dvt = (vn * vn + eps * eps) / s3
+    dct_dvn = -vt * vn / s3
+    dsn_dvn = (vt * vt + eps * eps) / s3
+    dfn_dsn = -(cs * kk / (q * sq) + cf)
+    a11 = -cf * dct_dvt
+    a12 = -cf * dct_dvn
+    a21 = dfn_dsn * dct_dvn
+    a22 = dfn_dsn * dsn_dvn
+    b11 = a11 * c - a12 * s
+    b12 = a11 * s + a12 * c
+    b21 = a21 * c - a22 * s
+    b22 = a21 * s + a22 * c
+    return (fx, fy, c * b11 - s * b21, c * b12 - s * b22, s * b11 + c * b21,
+            s * b12 + c * b22)
+
+
 @njit(cache=True)
 def _system(x, rates_fixed, passive, targets, h, px, py, seg_len, gl_s, gl_w, coeffs, eps,
             ext_fx, ext_fy, ext_seg, ext_s, fscale, mscale, torques, res, jac, want_jac):
@@ -142,14 +177,17 @@ def _system(x, rates_fixed, passive, targets, h, px, py, seg_len, gl_s, gl_w, co
             ry = py[k] - se * s
             vx = pdx + se * hd * s
             vy = pdy - se * hd * c
-            fx, fy = element_force(vx, vy, c, s, cs, cf, cl, kk, eps)
+            if want_jac:
+                fx, fy, jxx, jxy, jyx, jyy = _element_force_jac(vx, vy, c, s, cs, cf, cl, kk,
+                                                                eps)
+            else:
+                fx, fy = element_force(vx, vy, c, s, cs, cf, cl, kk, eps)
             fx *= dl
             fy *= dl
             fx_sum += fx
             fy_sum += fy
             mz_sum += rx * fy - ry * fx
             if want_jac:
-                jxx, jxy, jyx, jyy = element_jacobian(vx, vy, c, s, cs, cf, kk, eps)
                 # d(element velocity)/d(unknowns)
                 dvx[0] = 1.0
                 dvy[0] = 0.0
