@@ -4,6 +4,7 @@
     .venv/bin/python bench/sim_speed.py [--json]
 
 Target (issue 4): ``sim-run`` of the 7-segment robot at least 100x faster than real time.
+Run it 2-3 times on a shared machine and quote the load average with each figure.
 Measures (a) the physics alone (``simulate``), (b) a whole ``sim-run`` per frequency including
 the bag (rosbag2 MCAP, all topics at the camera rate), for the 7-segment robot and larger
 chains. Wall and process CPU time are both shown: on a shared, loaded machine the CPU figure is
@@ -59,7 +60,9 @@ def full_sim_run(cfg, freqs, cycles: int, bags: bool = True) -> dict:
         wall, cpu = time.perf_counter() - w0, time.process_time() - c0
     sim_t = sum(r["sim_time_s"] for r in s["runs"])
     bag_wall = sum(r.get("bag_wall_time_s", 0.0) for r in s["runs"])
+    phys_wall = sum(r["wall_time_s"] for r in s["runs"])
     return {"frequencies": freqs, "sim_time_s": sim_t, "wall_s": wall, "cpu_s": cpu,
+            "physics_wall_s": phys_wall, "other_wall_s": wall - phys_wall - bag_wall,
             "x_realtime_wall": sim_t / wall, "x_realtime_cpu": sim_t / cpu,
             "bag_wall_s": bag_wall, "bag_x_realtime_wall": sim_t / bag_wall if bag_wall else None,
             "physics_x_realtime_per_run": [r["realtime_factor"] for r in s["runs"]]}
@@ -98,6 +101,9 @@ def main() -> int:
           f"{full['sim_time_s']:.1f} s simulated in {full['wall_s']:.2f} s wall "
           f"({full['x_realtime_wall']:.0f}x real time; {full['x_realtime_cpu']:.0f}x per CPU second); "
           f"bag writing alone {full['bag_wall_s']:.2f} s wall ({full['bag_x_realtime_wall']:.0f}x)")
+    print(f"  where the wall time goes: physics {full['physics_wall_s']:.3f} s, bags "
+          f"{full['bag_wall_s']:.3f} s, the rest (commands, metrics, run config) "
+          f"{full['other_wall_s']:.3f} s")
     print(f"  same, first in process (one-time rosbags/ROS imports): {cold['wall_s']:.2f} s wall "
           f"({cold['x_realtime_wall']:.0f}x real time; {cold['x_realtime_cpu']:.0f}x per CPU second)")
     print(f"sim-run --no-bags (same runs, summary.json only): {nobags['sim_time_s']:.1f} s simulated "
