@@ -687,7 +687,7 @@ def _limit_torques(x, resid, n, motor_joint, torque_limit, torques, rates, h, px
 @njit(cache=True)
 def run(state_t, servo, joint, pose, twist, cmd_t, cmd, t_end, dt, tau, vmax, backlash,
         torque_limit, tether, ext_seg, ext_s, seg_len, gl_s, gl_w, motor_joint, coeffs, eps,
-        out_t, out_joint, out_pose, out_torque, out_rate, out_resid, stats):
+        out_t, out_joint, out_pose, out_torque, out_rate, out_resid, stats, limit_state):
     """Integrate from ``state_t[0]`` to ``t_end`` (s) in steps of ``dt``.
 
     State (updated in place): ``servo`` (N,) servo output angles, ``joint`` (N,) joint angles
@@ -699,8 +699,11 @@ def run(state_t, servo, joint, pose, twist, cmd_t, cmd, t_end, dt, tau, vmax, ba
     (``ext_seg``, ``ext_s``).
     Outputs at times ``out_t`` (in (start, t_end]) are linearly interpolated between steps:
     joint angles, head pose, motor torques (N m) and joint rates of the step; ``out_resid``
-    gets the balance residual; ``stats`` (3,) int64 counts trial evaluations, balance solves
-    and solves that needed the continuation ladder. Returns the number of outputs written.
+    gets the balance residual; ``stats`` (5,) int64 counts trial evaluations, balance solves,
+    solves that needed the continuation ladder, torque-limit steps left without a consistent
+    stalled set and their stalled joints. ``limit_state`` (2, N) carries the torque limit's
+    stalled set (row 0: +-1 stalled, 0 free) and the stalled joints' rates (row 1) from call to
+    call. Returns the number of outputs written.
     """
     n = servo.size
     m = seg_len.size
@@ -723,8 +726,9 @@ def run(state_t, servo, joint, pose, twist, cmd_t, cmd, t_end, dt, tau, vmax, ba
     have_prev = False
     prev_new_frame = False
     prev_rates = np.zeros(m - 1)
-    sat_sign = np.zeros(n)
-    sat_rate = np.zeros(n)
+    # torque limit: stalled set (+-1, 0 free) and stalled joint rates, kept between calls
+    sat_sign = limit_state[0]
+    sat_rate = limit_state[1]
     prev_rnorm = 0.0
     while t < t_end - 1e-12:
         h_step = min(dt, t_end - t)

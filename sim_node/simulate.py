@@ -178,6 +178,8 @@ class Simulator:
         #: solver work: [trial evaluations, balance solves, solves that needed continuation,
         #: torque-limit steps left with no consistent stalled set, their stalled joints]
         self.stats = np.zeros(5, dtype=np.int64)
+        #: torque limit: stalled set (row 0, +-1 or 0) and stalled joint rates (row 1)
+        self.limit_state = np.zeros((2, self.n_joints))
 
     def effective_commands(self, commands_t: np.ndarray, commands: np.ndarray):
         """The commands as the servos see them: delayed by the latency, offsets added."""
@@ -208,7 +210,8 @@ class Simulator:
                    self.fx.tether, self.ext_seg, self.ext_s, self.body.seg_len, self.body.gl_s,
                    self.body.gl_w,
                    self.body.motor_joint, self._coeffs, kernel.EPS_REL,
-                   out_t, o_joint, o_pose, o_torque, o_rate, o_res, self.stats)
+                   out_t, o_joint, o_pose, o_torque, o_rate, o_res, self.stats,
+                   self.limit_state)
         return {"t": out_t, "joint_angle": o_joint, "joint_rate": o_rate, "head_pose": o_pose,
                 "torque": o_torque, "residual": o_res}
 

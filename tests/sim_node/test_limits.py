@@ -151,3 +151,26 @@ def test_torque_limited_runs_converge_as_the_step_shrinks():
     _, mf = _torque_limited(1.0, 0.25, dt=0.001)
     assert abs(mc.speed - mf.speed) < 0.01 * mf.speed
     assert np.allclose(mc.torque_amplitude, mf.torque_amplitude, atol=0.005)
+
+
+def test_torque_limit_in_frame_by_frame_stepping():
+    """The node advances one 20 ms frame per call: the stalled set carries over between calls,
+    the limit holds there as in one batch run, and the motion is the batch run's."""
+    from sim_node.runs import run_duration, wave_commands
+
+    limit = 0.25
+    fx = [effect("torque_limit", max_torque=limit)]
+    d = run_duration(CFG, 1.0, 1)
+    ct, cm = wave_commands(CFG, 1.0, d)
+    sim = Simulator(CFG, fx)
+    t, torques, heads = [], [], []
+    for k in range(1, ct.size + 1):
+        t_end = min(k * 0.02, d)
+        out = sim.advance(t_end, ct[:k], cm[:k], np.array([t_end]))
+        t.append(out["t"])
+        torques.append(out["torque"])
+        heads.append(out["head_pose"][:, :2])
+    t, tq, head = np.concatenate(t), np.concatenate(torques), np.concatenate(heads)
+    assert np.abs(tq[t >= 0.05]).max() <= limit * (1 + 1e-6)
+    batch = Simulator(CFG, fx).advance(d, ct, cm, t)
+    assert np.abs(batch["head_pose"][:, :2] - head).max() < 5e-4
