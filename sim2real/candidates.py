@@ -683,11 +683,13 @@ def default_library(recordings: Sequence[Recording], exclude: Sequence[str] = ()
                                   tuple(np.round(np.linspace(0.8, 1.25, 46), 4)),
                                   neutral=1.0, prior_mean=1.0, prior_sd=1.0),
                         EXPLANATIONS["camera_scale"], n_refine=8),
-        # Screening grid only, not refined and not composed: sim_node's torque limit does not
-        # hold the motors at the limit yet (torques above it are simulated) and its effect is
-        # not smooth in max_torque, so a local refinement chases noise; limits far below the
-        # robot's torque demand (about 0.6 N m peak for the default robot) stall the body and
-        # cost 10-50x a nominal replay. Revisit when the simulator's torque limit is fixed.
+        # Screening grid only, not refined and not composed (docs/diagnosis.md, Limits): with
+        # the sim_node of commit d708004 the torque limit did not hold (0.6 N m simulated under
+        # a 0.3 N m limit) and limits well below the robot's torque demand (about 0.6 N m peak
+        # for the default robot) stalled the body at 10-50x the cost of a nominal replay. The
+        # rework in sim_node (458080d..934146a) holds the limit and is much cheaper, but its
+        # refinement still took two thirds of a diagnosis' simulation time (it walks down to
+        # 0.12-0.15 N m) while sim_node was still changing: set refine=True once it settles.
         EffectCandidate("torque_limit",
                         ParamSpec("max_torque", "N m", 0.05, 3.0, (0.25, 0.4, 0.6),
                                   neutral=None, log=True, prior_mean=3.0, prior_sd=3.0),
