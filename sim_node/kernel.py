@@ -653,6 +653,16 @@ def _limit_torques(x, resid, n, motor_joint, torque_limit, torques, rates, h, px
         xsol, r = solve_balance(xs, trial_rates, passive, targets, h, px, py, seg_len, gl_s,
                                 gl_w, coeffs, eps, efx, efy, ext_seg, ext_s, torques, stats,
                                 rate_bound, x)
+        if r > 1e-8 and n_sat < n - 1:
+            # once more from the unlimited motion (Newton on the stalled joints' kinks is
+            # sensitive to its start); not when (nearly) every motor is stalled, where the
+            # motion's scale is open and retries only cost time
+            xs[:3] = x[:3]
+            for q in range(n_sat):
+                xs[3 + q] = rates0[passive[q]]
+            xsol, r = solve_balance(xs, trial_rates, passive, targets, h, px, py, seg_len,
+                                    gl_s, gl_w, coeffs, eps, efx, efy, ext_seg, ext_s, torques,
+                                    stats, rate_bound, last_twist)
         if r > 1e-8:
             # no consistent solution with this set within the back-driving bound: stop with
             # the last consistent state

@@ -97,24 +97,19 @@ def _torque_limited(f, limit, dt=0.004, cycles=2, output_dt=0.004):
 @pytest.mark.parametrize("f", [0.25, 1.0, 2.0])
 def test_recorded_torque_never_exceeds_the_limit(f):
     """Tolerance 1e-6 relative. The old code reported 0.62 N m under a 0.4 N m limit (and
-    0.55-0.6 N m under 0.3). Exception: the first frames of the start (t < 0.05 s, the
-    commands still ~0), where every motor meets the full rate-independent load at once and
-    limits below ~0.2 N m may leave a step or two over (docs/simulation.md, Limits)."""
+    0.55-0.6 N m under 0.3, 0.24 under 0.15)."""
     for limit in (0.15, 0.2, 0.3, 0.4):
         res, m = _torque_limited(f, limit)
-        tq = np.abs(res.torque)
-        if limit >= 0.3:
-            assert tq.max() <= limit * (1 + 1e-6), (f, limit)
-        assert tq[res.t >= 0.05].max() <= limit * (1 + 1e-6), (f, limit)
+        assert np.abs(res.torque).max() <= limit * (1 + 1e-6), (f, limit)
         assert max(m.torque_amplitude) <= limit * (1 + 1e-6)
         assert res.residual.max() < 1e-8
 
 
 def test_severe_torque_limit_holds_after_the_ramp():
-    """Limits far below the load (0.05-0.1 N m against ~0.35): every motor stalls and the
-    rate-independent medium leaves the motion's scale open; a few steps early in the ramp
-    may keep the last consistent state (docs/simulation.md, Limits). After the ramp the limit
-    holds; overall at most 2 % of the samples are over it."""
+    """Limits far below the load (0.05-0.1 N m against ~0.35): (nearly) every motor stalls and
+    the rate-independent medium leaves the motion's scale open; isolated steps may keep the last
+    consistent state (docs/simulation.md, Limits): at most 2 % of the samples over the limit,
+    here none after the ramp."""
     for f, limit in ((1.0, 0.1), (2.0, 0.05)):
         res, m = _torque_limited(f, limit)
         over = (np.abs(res.torque) > limit * (1 + 1e-6)).any(axis=1)
