@@ -146,18 +146,22 @@ def _system(x, rates_fixed, passive, targets, h, px, py, seg_len, gl_s, gl_w, co
     n = x.size
     npas = passive.size
     cs, cf, cl, kk = coeffs[0], coeffs[1], coeffs[2], coeffs[3]
-    rates = rates_fixed.copy()
-    for q in range(npas):
-        rates[passive[q]] = x[3 + q]
+    if npas > 0:
+        rates = rates_fixed.copy()
+        for q in range(npas):
+            rates[passive[q]] = x[3 + q]
+    else:
+        rates = rates_fixed
     if want_jac:
         for i in range(n):
             for j in range(n):
                 jac[i, j] = 0.0
-    seg_fx = np.zeros(m)
-    seg_fy = np.zeros(m)
-    seg_mz = np.zeros(m)
-    dvx = np.zeros(n)
-    dvy = np.zeros(n)
+    work = np.empty(3 * m + 2 * n)
+    seg_fx = work[:m]
+    seg_fy = work[m:2 * m]
+    seg_mz = work[2 * m:3 * m]
+    dvx = work[3 * m:3 * m + n]
+    dvy = work[3 * m + n:]
     pdx, pdy = x[0], x[1]     # velocity of the proximal point of segment k
     hd = x[2]                 # yaw rate of segment k
     ne = gl_s.size
