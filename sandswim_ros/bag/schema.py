@@ -162,8 +162,29 @@ def register_definition(type_name: str, definition: str) -> None:
         store.register({k: v for k, v in types.items() if k not in store.fielddefs})
 
 
+#: RIHS01 hashes of the types on the contract's topics (Jazzy definitions), so that writing a bag
+#: of only these types does not load the whole ``rosbags`` type store (~0.4 s per process, the
+#: largest cost of a short ``sim-run``). tests/bags/test_bag_io.py checks every entry against
+#: ``rosbags``' own computation.
+JAZZY_RIHS01 = {
+    "diagnostic_msgs/msg/DiagnosticArray": "RIHS01_5a8a36efb05fb25070fa0fb3810290c0e6cd4862b54a8fb975a1ee8dc55a333e",
+    "geometry_msgs/msg/PointStamped": "RIHS01_4c0296af86e01e562e9e0405d138a01537247580076c58ea38d7923ac1045897",
+    "geometry_msgs/msg/PoseArray": "RIHS01_af0cc36d190e104d546d168d6b39df04fa4b4ccecf59cb4c9ed328d3d5004aa0",
+    "geometry_msgs/msg/PoseStamped": "RIHS01_10f3786d7d40fd2b54367835614bff85d4ad3b5dab62bf8bca0cc232d73b4cd8",
+    "rosgraph_msgs/msg/Clock": "RIHS01_692f7a66e93a3c83e71765d033b60349ba68023a8c689a79e48078bcb5c58564",
+    "sensor_msgs/msg/CompressedImage": "RIHS01_15640771531571185e2efc8a100baf923961a4d15d5569652e6cb6691e8e371a",
+    "sensor_msgs/msg/Image": "RIHS01_d31d41a9a4c4bc8eae9be757b0beed306564f7526c88ea6a4588fb9582527d47",
+    "sensor_msgs/msg/JointState": "RIHS01_a13ee3a330e346c9d87b5aa18d24e11690752bd33a0350f11c5882bc9179260e",
+    "std_msgs/msg/String": "RIHS01_df668c740482bbd48fb39d76a70dfd4bd59db1288021743503259e948f6b1a18",
+    "std_msgs/msg/UInt16MultiArray": "RIHS01_94fe73428ec63baecc774f8fb82406123e9291cf728f1b7c91caf5335129492b",
+}
+
+
 def type_hash(type_name: str) -> str | None:
     """RIHS01 type hash (what Jazzy stores as ``topic_type_hash``), or None if unknown."""
+    known = JAZZY_RIHS01.get(full_type(type_name))
+    if known is not None:
+        return known
     try:
         return typestore().hash_rihs01(full_type(type_name))
     except Exception:  # noqa: BLE001 - a missing hash only loses an optional field

@@ -244,6 +244,22 @@ def run_config_yaml(cfg, physics: str, effects, frequency: float) -> str:
     return yaml.safe_dump(raw, sort_keys=False)
 
 
+def _warm_up_bag_writing() -> None:
+    """Pay the once-per-process cost of bag writing (imports of the MCAP, compression and YAML
+    libraries; message definitions and QoS text of every contract topic: ~0.1 s) before the
+    runs, by writing a throwaway bag with every topic registered, so that ``bag_wall_time_s`` of
+    the first run is what a bag costs (like the numba warm-up for ``wall_time_s``)."""
+    import tempfile
+
+    from sandswim_ros import topics as T
+    from sandswim_ros.bag import BagWriter
+
+    with tempfile.TemporaryDirectory(prefix="sandswim-warm-") as tmp:
+        with BagWriter(Path(tmp) / "warm.mcap") as w:
+            for topic in T.TOPICS:
+                w.add_topic(topic)
+
+
 def write_sim_bag(path: Path, res, commands_t, commands, config_yaml: str) -> dict:
     """Write one simulated run as a rosbag2 MCAP on sim time (t = 0 at the run start):
     the commands per 20 ms frame, and at every sample (camera rate) /clock, /joint_states
@@ -281,7 +297,8 @@ def write_sim_bag(path: Path, res, commands_t, commands, config_yaml: str) -> di
             out_ns, **_pose_cols("", res.body_xy[:, 0], res.body_xy[:, 1], res.heading))),
     ]
     counts = {s[0]: int(s[1].size) for s in streams}
-    with BagWriter(path) as w:
+    # the whole run is written at once (not live), so long chunks: fewer index records to build
+    with BagWriter(path, chunk_seconds=30.0) as w:
         w.write_raw(T.RUN_CONFIG, T.TOPICS[T.RUN_CONFIG].type, string_cdr(config_yaml), 0)
         counts[T.RUN_CONFIG] = 1
         # bulk path: written merged in time order at close (ties: in the order of `streams`,
@@ -335,6 +352,8 @@ def simulate_sweep(cfg, frequencies, cycles: int = 3, physics: str | None = None
         out.mkdir(parents=True, exist_ok=True)
     if physics == "rft":
         warm_up(cfg)   # numba compile / cache load, kept out of wall_time_s
+    if out is not None and bags:
+        _warm_up_bag_writing()
     runs = []
     bar = tqdm(freqs, desc="sim-run", unit="run", file=sys.stderr, disable=not progress)
     for f in bar:

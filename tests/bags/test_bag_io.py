@@ -211,3 +211,15 @@ def test_wrong_message_type_on_a_topic_is_refused(tmp_path):
     reader = BagReader(tmp_path / "x.mcap")
     assert list(reader.raw_messages(["/not/there"])) == []
     assert len(list(reader.raw_messages([T.JOINT_COMMANDS, "/not/there"]))) == 1
+
+
+def test_stored_type_hashes_are_rosbags_rihs01_of_the_contract_types():
+    """The table that spares a bag writer the full type store equals rosbags' computation, and
+    covers every type on a contract topic (so no topic falls back to the slow path)."""
+    from sandswim_ros import topics as T
+    from sandswim_ros.bag.schema import JAZZY_RIHS01, full_type, typestore
+
+    store = typestore()
+    for name, digest in JAZZY_RIHS01.items():
+        assert store.hash_rihs01(name) == digest, name
+    assert {full_type(t.type) for t in T.TOPICS.values()} <= set(JAZZY_RIHS01)
