@@ -44,7 +44,8 @@ from .recording import Recording
 
 #: Integration step (s) for fitting: the simulator's markers move < 0.01 mm from the 1 ms
 #: default at 0.5-2 Hz (measured), far below tracking noise, at about 60 % of the cost
-#: (4 ms was faster still but let speed-saturated runs diverge).
+#: (4 ms is faster still, and no longer diverges with saturated servos since the solver fix,
+#: but moves markers by up to 1 mm: tests/sim2real/test_sim2real_core.py allows 0.2 mm).
 FIT_DT = 0.002
 #: Output spacing (s) of replays; markers are interpolated from it to the tracking times.
 OUTPUT_DT = 0.005
