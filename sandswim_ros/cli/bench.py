@@ -74,18 +74,20 @@ def _dem_run(args) -> int:
     system.run(max(args.settle_steps - 20, 0), progress=show, desc="settle")
     settle_s = time.perf_counter() - t0
     rebuilds0 = system.rebuilds
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     system.run(args.steps, progress=show, desc="timed")
-    wall = time.perf_counter() - t0
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     if args.save:
         system.save(args.save)
     result = {
-        "particles": system.n, "steps": args.steps, "wall_s": round(wall, 4),
+        "particles": system.n, "steps": args.steps, "wall_s": round(wall, 6),
         "particle_steps_per_s": system.n * args.steps / wall, "threads": system.threads,
         "settle_steps": args.settle_steps, "settle_wall_s": round(settle_s, 3),
         "rebuilds_timed": system.rebuilds - rebuilds0,
         "bed_height_m": round(system.surface_height(), 5),
         "load_average": round(os.getloadavg()[0], 2),
+        # CPU of all threads over the timed steps: on a shared host, what the code costs
+        "cpu_s": round(cpu, 6), "cpu_ns_per_particle_step": round(cpu * 1e9 / (system.n * args.steps), 1),
     }
     if args.json:
         print(json.dumps(result))
