@@ -355,6 +355,18 @@ def integrate(x, v, w, rad, inv_m, inv_i, x_ref, f, t, hf, ht, cb, hoff, whist, 
 # Rigid bodies (cuboids and spheres) against particles
 # --------------------------------------------------------------------------------------------
 @njit(cache=True, fastmath=True, inline="always")
+def _to_world(rot, cen, qx, qy, qz, mx, my, mz, d):
+    """Body-frame closest point q and outward normal m -> world point, world normal, distance d."""
+    nx = rot[0, 0] * mx + rot[0, 1] * my + rot[0, 2] * mz
+    ny = rot[1, 0] * mx + rot[1, 1] * my + rot[1, 2] * mz
+    nz = rot[2, 0] * mx + rot[2, 1] * my + rot[2, 2] * mz
+    wx = cen[0] + rot[0, 0] * qx + rot[0, 1] * qy + rot[0, 2] * qz
+    wy = cen[1] + rot[1, 0] * qx + rot[1, 1] * qy + rot[1, 2] * qz
+    wz = cen[2] + rot[2, 0] * qx + rot[2, 1] * qy + rot[2, 2] * qz
+    return wx, wy, wz, nx, ny, nz, d
+
+
+@njit(cache=True, fastmath=True, inline="always")
 def _body_closest(shape, half, rot, cen, px, py, pz):
     """Closest surface point of body to point p, outward normal and signed distance.
 
@@ -420,13 +432,7 @@ def _body_closest(shape, half, rot, cen, px, py, pz):
             qy = ly
             qz = mz * hz
             d = abs(lz) - hz
-        nx = rot[0, 0] * mx + rot[0, 1] * my + rot[0, 2] * mz
-        ny = rot[1, 0] * mx + rot[1, 1] * my + rot[1, 2] * mz
-        nz = rot[2, 0] * mx + rot[2, 1] * my + rot[2, 2] * mz
-        wx = cen[0] + rot[0, 0] * qx + rot[0, 1] * qy + rot[0, 2] * qz
-        wy = cen[1] + rot[1, 0] * qx + rot[1, 1] * qy + rot[1, 2] * qz
-        wz = cen[2] + rot[2, 0] * qx + rot[2, 1] * qy + rot[2, 2] * qz
-        return wx, wy, wz, nx, ny, nz, d
+        return _to_world(rot, cen, qx, qy, qz, mx, my, mz, d)
     # box
     qx = min(max(lx, -half[0]), half[0])
     qy = min(max(ly, -half[1]), half[1])
@@ -460,13 +466,7 @@ def _body_closest(shape, half, rot, cen, px, py, pz):
             mz = 1.0 if lz >= 0 else -1.0
             qz = mz * half[2]
             d = -pz_
-    nx = rot[0, 0] * mx + rot[0, 1] * my + rot[0, 2] * mz
-    ny = rot[1, 0] * mx + rot[1, 1] * my + rot[1, 2] * mz
-    nz = rot[2, 0] * mx + rot[2, 1] * my + rot[2, 2] * mz
-    wx = cen[0] + rot[0, 0] * qx + rot[0, 1] * qy + rot[0, 2] * qz
-    wy = cen[1] + rot[1, 0] * qx + rot[1, 1] * qy + rot[1, 2] * qz
-    wz = cen[2] + rot[2, 0] * qx + rot[2, 1] * qy + rot[2, 2] * qz
-    return wx, wy, wz, nx, ny, nz, d
+    return _to_world(rot, cen, qx, qy, qz, mx, my, mz, d)
 
 
 @njit(cache=True, fastmath=True, parallel=True)
