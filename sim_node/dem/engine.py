@@ -169,19 +169,6 @@ class DemSystem:
         self.ncand = 0
         self._build_candidates()
 
-    def set_body_state(self, index: int, centre=None, rot=None, velocity=None, omega=None) -> None:
-        """Set the pose/velocity of body ``index`` (prescribed motion from the multibody chain)."""
-        if centre is not None:
-            self.bcen[index] = centre
-        if rot is not None:
-            self.brot[index] = rot
-        if velocity is not None:
-            self.bvel[index] = velocity
-        if omega is not None:
-            self.bomega[index] = omega
-        # a jump in pose may bring new particles into reach
-        self._build_candidates()
-
     def _build_candidates(self) -> None:
         if len(self.bodies) == 0:
             return

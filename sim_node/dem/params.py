@@ -143,7 +143,3 @@ class DemParams:
                 f"{tc:.3g} s (k = {self.k:.3g} N/m^1.5), so dt must be <= {MAX_DT_FRACTION:g} x that "
                 f"= {MAX_DT_FRACTION * tc:.3g} s")
         return dt
-
-    def suggested_time_step(self, v_impact: float = 3.0, steps_per_contact: float = 40.0) -> float:
-        """A comfortable time step (s): the contact time at ``v_impact`` / ``steps_per_contact``."""
-        return self.contact_time(v_impact) / steps_per_contact
