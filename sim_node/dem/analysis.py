@@ -16,17 +16,18 @@ def contact_pairs(system):
     Returns (i, j, force_on_i (M, 3)). Damping is left out (a settled bed is quasi-static).
     """
     p = system.params
-    ii, ss = np.nonzero(np.arange(system.nbr.shape[1])[None, :] < system.nn[:, None])
-    jj = system.nbr[ii, ss].astype(np.int64)
+    ee = np.arange(len(system.pj))
+    ii = system.pi.astype(np.int64)
+    jj = system.pj.astype(np.int64)
     d = system.x[ii] - system.x[jj]
     r = np.linalg.norm(d, axis=1)
     rs = system.rad[ii] + system.rad[jj]
     touch = r < rs
-    ii, jj, ss, d, r, rs = ii[touch], jj[touch], ss[touch], d[touch], r[touch], rs[touch]
+    ii, jj, ee, d, r, rs = ii[touch], jj[touch], ee[touch], d[touch], r[touch], rs[touch]
     n = d / r[:, None]
     delta = rs - r
     fn = p.k * delta ** 1.5
-    h = system.hist[ii, ss]
+    h = system.hist[ee]
     ft = -p.kt * np.sqrt(delta)[:, None] * h
     return ii, jj, fn[:, None] * n + ft
 

@@ -27,8 +27,11 @@ from .params import DemParams
 
 log = logging.getLogger(__name__)
 
-#: Half-list stride (partners per particle) to start with; grown automatically if exceeded.
+#: Partners per particle the list build reserves at first; grown automatically if exceeded.
 INITIAL_MAX_NEIGHBOURS = 8
+#: Saved-bed formats: 2 stores the list in compressed rows; 1 (padded rows) is still read.
+BED_FORMAT = "sandswim-dem-2"
+_BED_FORMATS = ("sandswim-dem-1", BED_FORMAT)
 #: Below this many particles the default is one thread.
 SERIAL_BELOW = 4000
 #: Force-loop chunks per thread (handed out dynamically: a thread that shares its core with
@@ -127,9 +130,7 @@ class DemSystem:
         self.ids = np.arange(n, dtype=np.int64)
         self.whist = np.zeros((n, 6, 3))
         self.x_ref = self.x.copy()
-        self.nbr = np.zeros((n, INITIAL_MAX_NEIGHBOURS), np.int32)
-        self.nn = np.zeros(n, np.int32)
-        self.hist = np.zeros((n, INITIAL_MAX_NEIGHBOURS, 3))
+        self._clear_lists()
         self._resize_particle_buffers()
         lx, ly = p.container
         self.wall_lo = np.array([0.0, 0.0, 0.0])
@@ -186,6 +187,22 @@ class DemSystem:
         self.bdisp[:] = 0.0
 
     # ------------------------------------------------------------------ neighbour list
+    def _clear_lists(self) -> None:
+        """An empty neighbour list (no contact history) for the current particles."""
+        n = len(self.x)
+        #: half list in compressed rows: entries nstart[i]..nstart[i+1]-1 are i's partners
+        #: pj[e] > i (pi[e] = i); hist[e] is the pair's tangential spring (m)
+        self.nstart = np.zeros(n + 1, np.int64)
+        self.pi = np.zeros(0, np.int32)
+        self.pj = np.zeros(0, np.int32)
+        self.hist = np.zeros((0, 3))
+        self._list_width = INITIAL_MAX_NEIGHBOURS
+
+    @property
+    def nn(self) -> np.ndarray:
+        """Half-list partners per particle."""
+        return np.diff(self.nstart)
+
     def rebuild(self) -> None:
         """Re-sort the particles in cell order and rebuild the half neighbour list (keeps history)."""
         p = self.params
@@ -208,24 +225,26 @@ class DemSystem:
         order, cell_start = K.cell_sort(self.x, lo, cell, dims, cstride)
         inv_order = np.empty_like(order)
         inv_order[order] = np.arange(len(order))
-        old_nbr, old_nn, old_hist = self.nbr, self.nn, self.hist
+        old_nstart, old_pj, old_hist = self.nstart, self.pj, self.hist
         n = len(self.x)
         for name in ("x", "v", "w", "rad", "inv_m", "inv_i", "ids", "whist", "bhist"):
             a = np.ascontiguousarray(getattr(self, name))
             if n and a.size:
                 setattr(self, name, K.take_rows(a.reshape(n, -1), order).reshape(a.shape))
-        stride = self.nbr.shape[1]
-        while True:
-            nbr = np.zeros((len(self.x), stride), np.int32)
+        width = self._list_width
+        while True:  # the cell search fills padded rows, then they are compressed
+            nbr = np.zeros((len(self.x), width), np.int32)
             nn = np.zeros(len(self.x), np.int32)
             most = K.build_half_list(self.x, self.rad, lo, cell, dims, cstride, cell_start, p.skin,
                                      nbr, nn)
-            if most <= stride:
+            if most <= width:
                 break
-            stride = int(most + 4)
-        hist = np.zeros((len(self.x), stride, 3))
-        K.transfer_history(order, inv_order, nbr, nn, hist, old_nbr, old_nn, old_hist)
-        self.nbr, self.nn, self.hist = nbr, nn, hist
+            width = int(most + 4)
+        self._list_width = width
+        nstart, pi, pj = K.compress_list(nbr, nn)
+        hist = np.zeros((len(pj), 3))
+        K.transfer_history(order, inv_order, nstart, pj, hist, old_nstart, old_pj, old_hist)
+        self.nstart, self.pi, self.pj, self.hist = nstart, pi, pj, hist
         self._chunk_layout()
         self.x_ref = self.x.copy()
         self.rebuilds += 1
@@ -237,6 +256,7 @@ class DemSystem:
         self.f = np.zeros((n, 3))
         self.t = np.zeros((n, 3))
         self.cb = np.array([0, n], np.int64)
+        self.eb = np.zeros(2, np.int64)
         self.hoff = np.zeros(2, np.int64)
         self.hf = np.zeros((0, 3))
         self.ht = np.zeros((0, 3))
@@ -249,7 +269,10 @@ class DemSystem:
         nchunks = max(1, min(self.nchunks, n // 64))
         if self.f.shape[0] != n:
             self._resize_particle_buffers()
-        self.cb, self.hoff = K.chunk_layout(self.nbr, self.nn, nchunks)
+        self.cb, self.eb, self.hoff = K.chunk_layout(self.nstart, self.pj, nchunks)
+        if getattr(self, "scratch_in", np.zeros((0, 0))).shape[0] != nchunks:
+            self.scratch_in = np.zeros((nchunks, K.NIN * K.BATCH))
+            self.scratch_out = np.zeros((nchunks, K.NOUT * K.BATCH))
         size = int(self.hoff[-1])
         if self.hf.shape[0] < size:  # halos are all zero between steps
             self.hf = np.zeros((size, 3))
@@ -311,8 +334,8 @@ class DemSystem:
         p = self.params
         return K.advance(
             chunk, self.x, self.v, self.w, self.rad, self.inv_m, self.inv_i, self.x_ref,
-            self.nbr, self.nn, self.hist, self.f, self.t, self.hf, self.ht, self.cb,
-            self.hoff, self.whist,
+            self.pi, self.pj, self.hist, self.f, self.t, self.hf, self.ht, self.cb,
+            self.eb, self.hoff, self.scratch_in, self.scratch_out, self.whist,
             self.wall_lo, self.wall_hi, self.wall_on, self.wall_force, self.wall_force_sum,
             self.bshape, self.bhalf, self.brot, self.bcen, self.bvel, self.bomega,
             self.bfree, self.bmass, self.breach, self.bdisp,
@@ -349,9 +372,9 @@ class DemSystem:
         """Save the full state (particles, history, bodies, parameters) to a .npz file."""
         b = self.bodies
         np.savez_compressed(
-            path, format="sandswim-dem-1", x=self.x, v=self.v, w=self.w, rad=self.rad,
+            path, format=BED_FORMAT, x=self.x, v=self.v, w=self.w, rad=self.rad,
             ids=self.ids, whist=self.whist, time=self.time, steps=self.steps,
-            nbr=self.nbr, nn=self.nn, hist=self.hist, bhist=self.bhist,
+            nstart=self.nstart, pj=self.pj, hist=self.hist, bhist=self.bhist,
             params=np.array(repr(asdict(self.params))), wall_on=self.wall_on,
             n_bodies=len(b), bshape=self.bshape, bhalf=self.bhalf, brot=self.brot,
             bcen=self.bcen, bvel=self.bvel, bomega=self.bomega, bfree=self.bfree,
@@ -367,7 +390,8 @@ class DemSystem:
             raise BedFileError(f"bed file {path} does not exist")
         try:
             d = np.load(path, allow_pickle=False)
-            if str(d["format"]) != "sandswim-dem-1":
+            fmt = str(d["format"])
+            if fmt not in _BED_FORMATS:
                 raise BedFileError(f"{path}: not a sandswim DEM bed (format {d['format']})")
             if params is None:
                 import ast
@@ -388,7 +412,14 @@ class DemSystem:
                                          float(d["bmass"][i]) if d["bfree"][i] else 0.0,
                                          str(names[i])))
             whist = d["whist"]
-            saved_lists = (d["nbr"], d["nn"], d["hist"], d["bhist"]) if "nbr" in d.files else None
+            saved_lists = None
+            if fmt == BED_FORMAT:
+                saved_lists = (d["nstart"], d["pj"], d["hist"], d["bhist"])
+            elif "nbr" in d.files:  # format 1: padded rows
+                s_nstart, _, s_pj = K.compress_list(d["nbr"].astype(np.int32),
+                                                     d["nn"].astype(np.int32))
+                s_hist = d["hist"][np.arange(d["nbr"].shape[1])[None, :] < d["nn"][:, None]]
+                saved_lists = (s_nstart, s_pj, s_hist, d["bhist"])
             t, steps = float(d["time"]), int(d["steps"])
             extra = {k[6:]: d[k] for k in d.files if k.startswith("extra_")}
         except BedFileError:
@@ -403,11 +434,12 @@ class DemSystem:
         sys_.w = np.ascontiguousarray(w[order_ids])
         sys_.whist = np.ascontiguousarray(whist[order_ids])
         if saved_lists is not None:  # contact history: exact resume
-            s_nbr, s_nn, s_hist, s_bhist = saved_lists
+            s_nstart, s_pj, s_hist, s_bhist = saved_lists
             inv = np.empty_like(order_ids)
             inv[order_ids] = np.arange(len(order_ids))
-            K.transfer_history(order_ids, inv, sys_.nbr, sys_.nn, sys_.hist,
-                               s_nbr.astype(np.int32), s_nn.astype(np.int32), s_hist)
+            K.transfer_history(order_ids, inv, sys_.nstart, sys_.pj, sys_.hist,
+                               s_nstart.astype(np.int64), s_pj.astype(np.int32),
+                               np.ascontiguousarray(s_hist, float))
             if s_bhist.shape[1] == sys_.bhist.shape[1]:
                 sys_.bhist = np.ascontiguousarray(s_bhist[order_ids])
         sys_.ids = np.ascontiguousarray(ids[order_ids])

@@ -2,17 +2,26 @@
 
 Layout: particle arrays are C-contiguous ``(N, 3)`` float64 in *cell order* (re-sorted at each
 neighbour-list rebuild, so that neighbours sit close in memory). The neighbour list is a *half*
-list with fixed stride: ``nbr[i, s]`` (s < ``nn[i]``) are the partners ``j > i`` within
-``r_i + r_j + skin``; ``hist[i, s]`` is the tangential spring of that pair (the contact history).
+list in compressed rows: the partners ``j > i`` within ``r_i + r_j + skin`` of particle ``i`` are
+entries ``e = nstart[i] .. nstart[i+1]-1`` with ``pi[e] = i``, ``pj[e] = j``; ``hist[e]`` is the
+tangential spring of that pair (the contact history).
 
 Race-free parallel force loop with dynamic load balancing: the particles are split into
 ``nchunks`` contiguous chunks (several per thread, handed out to the threads as they come free,
 so a core shared with another process does not hold the whole step back); chunk ``c`` =
-``cb[c] .. cb[c+1]-1`` adds both sides of its pairs into the shared force arrays ``f``/``t`` for
-partners inside its own range and into its private *halo* ``hf``/``ht`` (rows ``hoff[c] ..
-hoff[c+1]-1`` for particles ``cb[c+1] ..``) for partners beyond it (in cell order the partners
-of a half list follow within about one slab of cells). The integrator adds the halos into the
-particles they belong to (and clears them) in the same pass that moves the particles.
+particles ``cb[c] .. cb[c+1]-1`` = list entries ``eb[c] .. eb[c+1]-1`` adds both sides of its
+pairs into the shared force arrays ``f``/``t`` for partners inside its own range and into its
+private *halo* ``hf``/``ht`` (rows ``hoff[c] .. hoff[c+1]-1`` for particles ``cb[c+1] ..``) for
+partners beyond it (in cell order the partners of a half list follow within about one slab of
+cells). The integrator adds the halos into the particles they belong to (and clears them) in the
+same pass that moves the particles.
+
+Why the force loop is batched: the contact law (three square roots, two divisions, ~150 flops)
+vectorises (4 pairs per AVX2 instruction) only as a flat loop over contiguous arrays with no
+branches, so each chunk gathers ``BATCH`` list entries into a small structure-of-arrays scratch
+(in L1), evaluates the law for all of them at once (pairs that do not touch are masked, not
+skipped) and scatters the forces and springs back. A flat loop over the entries also avoids the
+mispredicted exits of the short per-particle loops and the touch/no-touch branch.
 
 Sign conventions: for a pair, ``n = (x_i - x_j)/|x_i - x_j|`` points from j to i; ``v_n =
 (v_i - v_j).n`` is the separation rate (negative while approaching), so the contract's law
@@ -66,126 +75,209 @@ def _tangential(hx, hy, hz, vtx, vty, vtz, nx, ny, nz, sd, fn, kt, gt, mu, dt):
     return ftx, fty, ftz, hx, hy, hz
 
 
-@njit(cache=True, fastmath=True, parallel=True)
-def pair_forces(x, v, w, rad, nbr, nn, hist, f, t, hf, ht, cb, hoff, k, gn, kt, gt, mu, dt):
-    """Particle-particle contact forces and torques into ``f``/``t`` and the chunks' halos."""
+#: List entries per batch of the force loop: inputs (NIN rows) and outputs (NOUT rows) of one
+#: batch take 15 KB, which stays in L1 (64 and 32 are equally fast here, 128 is slower).
+BATCH = 64
+#: Scratch rows per batch: inputs dx, dy, dz, v_r (3), w_i (3), w_j (3), r_i, r_j, spring (3);
+#: outputs spring (3), F (3), a_i (n x F_t) (3), a_j (n x F_t) (3).
+NIN = 17
+NOUT = 12
+
+
+@njit(cache=True, fastmath=True, error_model="numpy")
+def _contact_batch(m, inp, out, k, gn, kt, gt_kt, gt, mu, dt):
+    """Contact law for ``m`` gathered list entries (rows of ``BATCH`` in ``inp`` and ``out``).
+
+    One flat, branch-free loop so that it vectorises: entries that do not touch are computed
+    with the overlap clamped at 0 and masked (no force, spring forgotten). The rows are offsets
+    of one 1-D array by the compile-time ``BATCH`` (separate arrays, or a 2-D array with a
+    runtime stride, need more aliasing checks than the vectoriser makes and stay scalar). Kept
+    out of line (not inlined) for the same reason: inside the parallel loop it stays scalar.
+    """
+    for e in range(m):
+        dx = inp[0 * BATCH + e]
+        dy = inp[1 * BATCH + e]
+        dz = inp[2 * BATCH + e]
+        ri = inp[12 * BATCH + e]
+        rj = inp[13 * BATCH + e]
+        r2 = dx * dx + dy * dy + dz * dz
+        rs = ri + rj
+        keep = 1.0 if r2 < rs * rs else 0.0
+        r = math.sqrt(r2)
+        invr = 1.0 / r
+        nx = dx * invr
+        ny = dy * invr
+        nz = dz * invr
+        delta = max(rs - r, 0.0)
+        sd = math.sqrt(delta)
+        vx = inp[3 * BATCH + e]
+        vy = inp[4 * BATCH + e]
+        vz = inp[5 * BATCH + e]
+        vn = vx * nx + vy * ny + vz * nz
+        fn = max(sd * (k * delta - gn * vn), 0.0) * keep
+        # contact point in the middle of the overlap: lever arms a_i = r_i - delta/2,
+        # a_j = r_j - delta/2 (a_i + a_j = |x_i - x_j|: angular momentum is conserved);
+        # contact-point velocity v_c = v_r - (a_i w_i + a_j w_j) x n
+        ai = ri - 0.5 * delta
+        aj = rj - 0.5 * delta
+        wsx = ai * inp[6 * BATCH + e] + aj * inp[9 * BATCH + e]
+        wsy = ai * inp[7 * BATCH + e] + aj * inp[10 * BATCH + e]
+        wsz = ai * inp[8 * BATCH + e] + aj * inp[11 * BATCH + e]
+        vtx = vx - (wsy * nz - wsz * ny) - vn * nx
+        vty = vy - (wsz * nx - wsx * nz) - vn * ny
+        vtz = vz - (wsx * ny - wsy * nx) - vn * nz
+        # tangential spring (as _tangential, branch-free): rotate into the tangent plane,
+        # advance, limit at Coulomb's mu*F_n
+        hx = inp[14 * BATCH + e]
+        hy = inp[15 * BATCH + e]
+        hz = inp[16 * BATCH + e]
+        hn = hx * nx + hy * ny + hz * nz
+        hx = hx - hn * nx + vtx * dt
+        hy = hy - hn * ny + vty * dt
+        hz = hz - hn * nz + vtz * dt
+        ktd = kt * sd
+        gtd = gt * sd
+        ftx = -ktd * hx - gtd * vtx
+        fty = -ktd * hy - gtd * vty
+        ftz = -ktd * hz - gtd * vtz
+        ft2 = ftx * ftx + fty * fty + ftz * ftz
+        fmax = mu * fn
+        scale = fmax / math.sqrt(max(ft2, 1e-300)) if ft2 > fmax * fmax else 1.0
+        ftx *= scale
+        fty *= scale
+        ftz *= scale
+        # sliding: the spring that gives exactly the limit, -(F_t + G_t sqrt(d) v_t) /
+        # (k_t sqrt(d)) = scale h + (scale - 1) (G_t / k_t) v_t (sqrt(delta) cancels)
+        c1 = (scale - 1.0) * gt_kt
+        out[0 * BATCH + e] = (scale * hx + c1 * vtx) * keep
+        out[1 * BATCH + e] = (scale * hy + c1 * vty) * keep
+        out[2 * BATCH + e] = (scale * hz + c1 * vtz) * keep
+        out[3 * BATCH + e] = fn * nx + ftx
+        out[4 * BATCH + e] = fn * ny + fty
+        out[5 * BATCH + e] = fn * nz + ftz
+        # torques: contact point at -a_i n from i and +a_j n from j
+        cx = ny * ftz - nz * fty
+        cy = nz * ftx - nx * ftz
+        cz = nx * fty - ny * ftx
+        out[6 * BATCH + e] = ai * cx
+        out[7 * BATCH + e] = ai * cy
+        out[8 * BATCH + e] = ai * cz
+        out[9 * BATCH + e] = aj * cx
+        out[10 * BATCH + e] = aj * cy
+        out[11 * BATCH + e] = aj * cz
+
+
+@njit(cache=True, fastmath=True, error_model="numpy", parallel=True)
+def pair_forces(x, v, w, rad, pi, pj, hist, f, t, hf, ht, cb, eb, hoff, k, gn, kt, gt, mu, dt,
+                scratch_in, scratch_out):
+    """Particle-particle contact forces and torques into ``f``/``t`` and the chunks' halos.
+
+    ``scratch_in`` (nchunks, NIN*BATCH) and ``scratch_out`` (nchunks, NOUT*BATCH): per-chunk
+    batch buffers (contents do not matter).
+    """
     nchunks = cb.shape[0] - 1
+    gt_kt = gt / kt if kt > 0.0 else 0.0
     for c in prange(nchunks):
-        lo = cb[c]
         hi = cb[c + 1]
         ho = hoff[c] - hi  # halo row of partner j >= hi: ho + j
-        for i in range(lo, hi):
-            xi = x[i, 0]
-            yi = x[i, 1]
-            zi = x[i, 2]
-            ri = rad[i]
-            fxi = 0.0
-            fyi = 0.0
-            fzi = 0.0
-            txi = 0.0
-            tyi = 0.0
-            tzi = 0.0
-            for s in range(nn[i]):
-                j = nbr[i, s]
-                dx = xi - x[j, 0]
-                dy = yi - x[j, 1]
-                dz = zi - x[j, 2]
-                r2 = dx * dx + dy * dy + dz * dz
-                rj = rad[j]
-                rs = ri + rj
-                if r2 >= rs * rs:
-                    if hist[i, s, 0] != 0.0 or hist[i, s, 1] != 0.0 or hist[i, s, 2] != 0.0:
-                        hist[i, s, 0] = 0.0
-                        hist[i, s, 1] = 0.0
-                        hist[i, s, 2] = 0.0
-                    continue
-                r = math.sqrt(r2)
-                invr = 1.0 / r
-                nx = dx * invr
-                ny = dy * invr
-                nz = dz * invr
-                delta = rs - r
-                sd = math.sqrt(delta)
-                vrx = v[i, 0] - v[j, 0]
-                vry = v[i, 1] - v[j, 1]
-                vrz = v[i, 2] - v[j, 2]
-                vn = vrx * nx + vry * ny + vrz * nz
-                fn = sd * (k * delta - gn * vn)
-                if fn < 0.0:
-                    fn = 0.0
-                # contact point in the middle of the overlap: lever arms a_i = r_i - delta/2,
-                # a_j = r_j - delta/2 (a_i + a_j = |x_i - x_j|: angular momentum is conserved);
-                # contact-point velocity v_c = v_r - (a_i w_i + a_j w_j) x n
-                ai = ri - 0.5 * delta
-                aj = rj - 0.5 * delta
-                wsx = ai * w[i, 0] + aj * w[j, 0]
-                wsy = ai * w[i, 1] + aj * w[j, 1]
-                wsz = ai * w[i, 2] + aj * w[j, 2]
-                vtx = vrx - (wsy * nz - wsz * ny) - vn * nx
-                vty = vry - (wsz * nx - wsx * nz) - vn * ny
-                vtz = vrz - (wsx * ny - wsy * nx) - vn * nz
-                ftx, fty, ftz, hx, hy, hz = _tangential(
-                    hist[i, s, 0], hist[i, s, 1], hist[i, s, 2], vtx, vty, vtz,
-                    nx, ny, nz, sd, fn, kt, gt, mu, dt)
-                hist[i, s, 0] = hx
-                hist[i, s, 1] = hy
-                hist[i, s, 2] = hz
-                fx = fn * nx + ftx
-                fy = fn * ny + fty
-                fz = fn * nz + ftz
-                fxi += fx
-                fyi += fy
-                fzi += fz
-                # torques: contact point at -a_i n from i and +a_j n from j
-                cx = ny * ftz - nz * fty
-                cy = nz * ftx - nx * ftz
-                cz = nx * fty - ny * ftx
-                txi -= ai * cx
-                tyi -= ai * cy
-                tzi -= ai * cz
+        inp = scratch_in[c]
+        out = scratch_out[c]
+        for e0 in range(eb[c], eb[c + 1], BATCH):
+            m = min(BATCH, eb[c + 1] - e0)
+            for q in range(m):
+                e = e0 + q
+                i = pi[e]
+                j = pj[e]
+                inp[0 * BATCH + q] = x[i, 0] - x[j, 0]
+                inp[1 * BATCH + q] = x[i, 1] - x[j, 1]
+                inp[2 * BATCH + q] = x[i, 2] - x[j, 2]
+                inp[3 * BATCH + q] = v[i, 0] - v[j, 0]
+                inp[4 * BATCH + q] = v[i, 1] - v[j, 1]
+                inp[5 * BATCH + q] = v[i, 2] - v[j, 2]
+                inp[6 * BATCH + q] = w[i, 0]
+                inp[7 * BATCH + q] = w[i, 1]
+                inp[8 * BATCH + q] = w[i, 2]
+                inp[9 * BATCH + q] = w[j, 0]
+                inp[10 * BATCH + q] = w[j, 1]
+                inp[11 * BATCH + q] = w[j, 2]
+                inp[12 * BATCH + q] = rad[i]
+                inp[13 * BATCH + q] = rad[j]
+                inp[14 * BATCH + q] = hist[e, 0]
+                inp[15 * BATCH + q] = hist[e, 1]
+                inp[16 * BATCH + q] = hist[e, 2]
+            _contact_batch(m, inp, out, k, gn, kt, gt_kt, gt, mu, dt)
+            for q in range(m):
+                e = e0 + q
+                i = pi[e]
+                j = pj[e]
+                hist[e, 0] = out[0 * BATCH + q]
+                hist[e, 1] = out[1 * BATCH + q]
+                hist[e, 2] = out[2 * BATCH + q]
+                fx = out[3 * BATCH + q]
+                fy = out[4 * BATCH + q]
+                fz = out[5 * BATCH + q]
+                f[i, 0] += fx
+                f[i, 1] += fy
+                f[i, 2] += fz
+                t[i, 0] -= out[6 * BATCH + q]
+                t[i, 1] -= out[7 * BATCH + q]
+                t[i, 2] -= out[8 * BATCH + q]
                 if j < hi:
                     f[j, 0] -= fx
                     f[j, 1] -= fy
                     f[j, 2] -= fz
-                    t[j, 0] -= aj * cx
-                    t[j, 1] -= aj * cy
-                    t[j, 2] -= aj * cz
+                    t[j, 0] -= out[9 * BATCH + q]
+                    t[j, 1] -= out[10 * BATCH + q]
+                    t[j, 2] -= out[11 * BATCH + q]
                 else:
-                    q = ho + j
-                    hf[q, 0] -= fx
-                    hf[q, 1] -= fy
-                    hf[q, 2] -= fz
-                    ht[q, 0] -= aj * cx
-                    ht[q, 1] -= aj * cy
-                    ht[q, 2] -= aj * cz
-            f[i, 0] += fxi
-            f[i, 1] += fyi
-            f[i, 2] += fzi
-            t[i, 0] += txi
-            t[i, 1] += tyi
-            t[i, 2] += tzi
+                    hq = ho + j
+                    hf[hq, 0] -= fx
+                    hf[hq, 1] -= fy
+                    hf[hq, 2] -= fz
+                    ht[hq, 0] -= out[9 * BATCH + q]
+                    ht[hq, 1] -= out[10 * BATCH + q]
+                    ht[hq, 2] -= out[11 * BATCH + q]
 
 
 @njit(cache=True)
-def chunk_layout(nbr, nn, nchunks):
-    """Chunk bounds ``cb`` (nchunks+1) and halo offsets ``hoff`` (nchunks+1) for a half list.
+def chunk_layout(nstart, pj, nchunks):
+    """Chunk bounds: particles ``cb`` (nchunks+1), list entries ``eb`` (nchunks+1) and halo
+    offsets ``hoff`` (nchunks+1) for a half list in compressed rows.
 
     Chunk c's halo covers particles ``cb[c+1] .. cb[c+1] + hoff[c+1]-hoff[c]-1``: those beyond
     the chunk that its pairs touch.
     """
-    n = nn.shape[0]
+    n = nstart.shape[0] - 1
     cb = np.empty(nchunks + 1, np.int64)
+    eb = np.empty(nchunks + 1, np.int64)
     hoff = np.zeros(nchunks + 1, np.int64)
     for c in range(nchunks + 1):
         cb[c] = c * n // nchunks
+        eb[c] = nstart[cb[c]]
     for c in range(nchunks):
         top = cb[c + 1] - 1
-        for i in range(cb[c], cb[c + 1]):
-            for s in range(nn[i]):
-                if nbr[i, s] > top:
-                    top = nbr[i, s]
+        for e in range(eb[c], eb[c + 1]):
+            if pj[e] > top:
+                top = pj[e]
         hoff[c + 1] = hoff[c] + (top + 1 - cb[c + 1])
-    return cb, hoff
+    return cb, eb, hoff
+
+
+@njit(cache=True, parallel=True)
+def compress_list(nbr, nn):
+    """Padded rows (``nbr[i, :nn[i]]``) -> compressed rows (nstart, pi, pj)."""
+    n = nn.shape[0]
+    nstart = np.zeros(n + 1, np.int64)
+    for i in range(n):
+        nstart[i + 1] = nstart[i] + nn[i]
+    pi = np.empty(nstart[n], np.int32)
+    pj = np.empty(nstart[n], np.int32)
+    for i in prange(n):
+        e0 = nstart[i]
+        for s in range(nn[i]):
+            pi[e0 + s] = i
+            pj[e0 + s] = nbr[i, s]
+    return nstart, pi, pj
 
 
 @njit(cache=True, fastmath=True, inline="always")
@@ -698,35 +790,34 @@ def take_rows(a, order):
 
 
 @njit(cache=True, parallel=True)
-def transfer_history(order, inv_order, nbr, nn, hist, old_nbr, old_nn, old_hist):
+def transfer_history(order, inv_order, nstart, pj, hist, old_nstart, old_pj, old_hist):
     """Carry each pair's tangential spring from the old list to the new one.
 
     ``order[new] = old`` and ``inv_order[old] = new``. A pair (i, j) owned by i in the new list
     was owned by i or by j in the old one; in the second case the spring changes sign.
     """
-    n = nn.shape[0]
+    n = nstart.shape[0] - 1
     for i in prange(n):
         oi = order[i]
-        for s in range(nn[i]):
-            j = nbr[i, s]
-            oj = order[j]
-            hist[i, s, 0] = 0.0
-            hist[i, s, 1] = 0.0
-            hist[i, s, 2] = 0.0
+        for e in range(nstart[i], nstart[i + 1]):
+            oj = order[pj[e]]
+            hist[e, 0] = 0.0
+            hist[e, 1] = 0.0
+            hist[e, 2] = 0.0
             found = False
-            for so in range(old_nn[oi]):
-                if old_nbr[oi, so] == oj:
-                    hist[i, s, 0] = old_hist[oi, so, 0]
-                    hist[i, s, 1] = old_hist[oi, so, 1]
-                    hist[i, s, 2] = old_hist[oi, so, 2]
+            for eo in range(old_nstart[oi], old_nstart[oi + 1]):
+                if old_pj[eo] == oj:
+                    hist[e, 0] = old_hist[eo, 0]
+                    hist[e, 1] = old_hist[eo, 1]
+                    hist[e, 2] = old_hist[eo, 2]
                     found = True
                     break
             if not found:
-                for so in range(old_nn[oj]):
-                    if old_nbr[oj, so] == oi:
-                        hist[i, s, 0] = -old_hist[oj, so, 0]
-                        hist[i, s, 1] = -old_hist[oj, so, 1]
-                        hist[i, s, 2] = -old_hist[oj, so, 2]
+                for eo in range(old_nstart[oj], old_nstart[oj + 1]):
+                    if old_pj[eo] == oi:
+                        hist[e, 0] = -old_hist[eo, 0]
+                        hist[e, 1] = -old_hist[eo, 1]
+                        hist[e, 2] = -old_hist[eo, 2]
                         break
 
 
@@ -763,8 +854,8 @@ def _rotate_body(rot, wx, wy, wz, dt):
 
 
 @njit(cache=True, fastmath=True)
-def advance(nsteps, x, v, w, rad, inv_m, inv_i, x_ref, nbr, nn, hist, f, t, hf, ht, cb, hoff,
-            whist, wall_lo, wall_hi, wall_on, wall_force, wall_force_sum,
+def advance(nsteps, x, v, w, rad, inv_m, inv_i, x_ref, pi, pj, hist, f, t, hf, ht, cb, eb, hoff,
+            scratch_in, scratch_out, whist, wall_lo, wall_hi, wall_on, wall_force, wall_force_sum,
             bshape, bhalf, brot, bcen, bvel, bomega, bfree, bmass, breach, bdisp,
             cand, cand_body, ncand, cand_f, bhist, bforce_chunks, bforce, bforce_sum, btrace,
             g, k, gn, kt, gt, mu_pp, mu_pb, mu_pw, dt, skin, max_disp2):
@@ -781,7 +872,8 @@ def advance(nsteps, x, v, w, rad, inv_m, inv_i, x_ref, nbr, nn, hist, f, t, hf, 
     nchunks = cb.shape[0] - 1
     half_skin2 = 0.25 * skin * skin
     for step in range(nsteps):
-        pair_forces(x, v, w, rad, nbr, nn, hist, f, t, hf, ht, cb, hoff, k, gn, kt, gt, mu_pp, dt)
+        pair_forces(x, v, w, rad, pi, pj, hist, f, t, hf, ht, cb, eb, hoff, k, gn, kt, gt, mu_pp, dt,
+                    scratch_in, scratch_out)
         if nbody > 0:
             body_forces(x, v, w, rad, cand_f, bshape, bhalf, brot, bcen, bvel, bomega,
                         cand, cand_body, ncand, bhist, bforce_chunks, k, gn, kt, gt, mu_pb, dt,

@@ -79,9 +79,7 @@ def _keep_particles(system: DemSystem, keep: np.ndarray) -> None:
         setattr(system, name, np.ascontiguousarray(getattr(system, name)[keep]))
     n = len(system.x)
     system.ids = np.arange(n, dtype=np.int64)[np.argsort(np.argsort(system.ids))]
-    system.nbr = np.zeros((n, system.nbr.shape[1]), np.int32)
-    system.nn = np.zeros(n, np.int32)
-    system.hist = np.zeros((n, system.nbr.shape[1], 3))
+    system._clear_lists()
     system._resize_particle_buffers()
     system.rebuild()
 
