@@ -76,6 +76,50 @@ def test_save_and_reload_bed(tmp_path):
         DemSystem.load(bad)
 
 
+def _as_format_1(path, out):
+    """Rewrite a saved bed in format 1 (neighbour list in padded rows, as beds saved before the
+    compressed-row list)."""
+    d = dict(np.load(path, allow_pickle=False))
+    nstart, pj, hist = d.pop("nstart"), d.pop("pj"), d.pop("hist")
+    nn = np.diff(nstart)
+    width = max(int(nn.max()), 1) + 3
+    nbr = np.zeros((len(nn), width), np.int32)
+    phist = np.zeros((len(nn), width, 3))
+    for i in range(len(nn)):
+        nbr[i, :nn[i]] = pj[nstart[i]:nstart[i + 1]]
+        phist[i, :nn[i]] = hist[nstart[i]:nstart[i + 1]]
+    d.update(format=np.array("sandswim-dem-1"), nbr=nbr, nn=nn.astype(np.int32), hist=phist)
+    np.savez(out, **d)
+
+
+def test_reloaded_bed_resumes_exactly_with_its_contact_history(tmp_path):
+    """A bed saved mid-run continues as if it had not been stopped: the tangential springs
+    (contact history) come back with it, also from a format-1 file (padded rows)."""
+    from sim_node.dem import standard_bed
+
+    x, r, p = standard_bed(600, layers=6, seed=5)
+    s = DemSystem(x, r, p.replace(mu_pp=0.5), threads=1)
+    s.run(2500)  # fallen and packed: many sticking contacts
+    s.rebuild()  # list built from the saved positions, as the reloaded one will be
+    assert np.count_nonzero(np.abs(s.hist).sum(1)) > 100
+    path = tmp_path / "bed.npz"
+    s.save(path)
+    old = tmp_path / "bed-format-1.npz"
+    _as_format_1(path, old)
+    a, b = DemSystem.load(path, threads=1), DemSystem.load(old, threads=1)
+    np.testing.assert_array_equal(a.hist, s.hist)
+    np.testing.assert_array_equal(b.hist, s.hist)
+    for t in (s, a, b):
+        t.run(400)
+    np.testing.assert_array_equal(a.positions_by_id(), s.positions_by_id())
+    np.testing.assert_array_equal(b.positions_by_id(), s.positions_by_id())
+    # and without its springs the same bed goes elsewhere (the check above can fail)
+    c = DemSystem.load(path, threads=1)
+    c.hist[:] = 0.0
+    c.run(400)
+    assert np.abs(c.positions_by_id() - s.positions_by_id()).max() > 1e-9
+
+
 def test_cylinder_closest_point():
     """Joint cylinders (axis = local z): signed distance and outward normal outside and inside,
     on the side and at the caps, for a tilted cylinder."""
