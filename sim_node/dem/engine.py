@@ -36,7 +36,7 @@ _BED_FORMATS = ("sandswim-dem-1", BED_FORMAT)
 SERIAL_BELOW = 4000
 #: Force-loop chunks per thread (handed out dynamically: a thread that shares its core with
 #: another process takes fewer of them, instead of holding the whole step back).
-CHUNKS_PER_THREAD = 4
+CHUNKS_PER_THREAD = 2
 
 
 class BedFileError(UserError):
