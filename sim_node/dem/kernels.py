@@ -46,7 +46,7 @@ def _tangential(hx, hy, hz, vtx, vty, vtz, nx, ny, nz, sd, fn, kt, gt, mu, dt):
 
     The spring ``h`` is rotated into the current tangent plane, advanced by ``v_t*dt`` and, when
     the force would exceed Coulomb's ``mu*F_n``, shortened so that it gives exactly the limit
-    (sliding).
+    (sliding). Branch-free, so that it vectorises inside :func:`_contact_batch`.
     """
     hn = hx * nx + hy * ny + hz * nz
     hx = hx - hn * nx + vtx * dt
@@ -59,20 +59,12 @@ def _tangential(hx, hy, hz, vtx, vty, vtz, nx, ny, nz, sd, fn, kt, gt, mu, dt):
     ftz = -ktd * hz - gtd * vtz
     ft2 = ftx * ftx + fty * fty + ftz * ftz
     fmax = mu * fn
-    if ft2 > fmax * fmax:
-        if ft2 > 0.0:
-            scale = fmax / math.sqrt(ft2)
-        else:
-            scale = 0.0
-        ftx *= scale
-        fty *= scale
-        ftz *= scale
-        if ktd > 0.0:
-            inv = 1.0 / ktd
-            hx = -(ftx + gtd * vtx) * inv
-            hy = -(fty + gtd * vty) * inv
-            hz = -(ftz + gtd * vtz) * inv
-    return ftx, fty, ftz, hx, hy, hz
+    scale = fmax / math.sqrt(max(ft2, 1e-300)) if ft2 > fmax * fmax else 1.0
+    # sliding: the spring that gives exactly the limit, -(F_t + G_t sqrt(d) v_t) /
+    # (k_t sqrt(d)) = scale h + (scale - 1) (G_t / k_t) v_t (sqrt(delta) cancels)
+    c1 = (scale - 1.0) * (gt / kt if kt > 0.0 else 0.0)
+    return (scale * ftx, scale * fty, scale * ftz,
+            scale * hx + c1 * vtx, scale * hy + c1 * vty, scale * hz + c1 * vtz)
 
 
 #: List entries per batch of the force loop: inputs (NIN rows) and outputs (NOUT rows) of one
@@ -85,7 +77,7 @@ NOUT = 12
 
 
 @njit(cache=True, fastmath=True, error_model="numpy")
-def _contact_batch(m, inp, out, k, gn, kt, gt_kt, gt, mu, dt):
+def _contact_batch(m, inp, out, k, gn, kt, gt, mu, dt):
     """Contact law for ``m`` gathered list entries (rows of ``BATCH`` in ``inp`` and ``out``).
 
     One flat, branch-free loop so that it vectorises: entries that do not touch are computed
@@ -126,32 +118,12 @@ def _contact_batch(m, inp, out, k, gn, kt, gt_kt, gt, mu, dt):
         vtx = vx - (wsy * nz - wsz * ny) - vn * nx
         vty = vy - (wsz * nx - wsx * nz) - vn * ny
         vtz = vz - (wsx * ny - wsy * nx) - vn * nz
-        # tangential spring (as _tangential, branch-free): rotate into the tangent plane,
-        # advance, limit at Coulomb's mu*F_n
-        hx = inp[14 * BATCH + e]
-        hy = inp[15 * BATCH + e]
-        hz = inp[16 * BATCH + e]
-        hn = hx * nx + hy * ny + hz * nz
-        hx = hx - hn * nx + vtx * dt
-        hy = hy - hn * ny + vty * dt
-        hz = hz - hn * nz + vtz * dt
-        ktd = kt * sd
-        gtd = gt * sd
-        ftx = -ktd * hx - gtd * vtx
-        fty = -ktd * hy - gtd * vty
-        ftz = -ktd * hz - gtd * vtz
-        ft2 = ftx * ftx + fty * fty + ftz * ftz
-        fmax = mu * fn
-        scale = fmax / math.sqrt(max(ft2, 1e-300)) if ft2 > fmax * fmax else 1.0
-        ftx *= scale
-        fty *= scale
-        ftz *= scale
-        # sliding: the spring that gives exactly the limit, -(F_t + G_t sqrt(d) v_t) /
-        # (k_t sqrt(d)) = scale h + (scale - 1) (G_t / k_t) v_t (sqrt(delta) cancels)
-        c1 = (scale - 1.0) * gt_kt
-        out[0 * BATCH + e] = (scale * hx + c1 * vtx) * keep
-        out[1 * BATCH + e] = (scale * hy + c1 * vty) * keep
-        out[2 * BATCH + e] = (scale * hz + c1 * vtz) * keep
+        ftx, fty, ftz, hx, hy, hz = _tangential(
+            inp[14 * BATCH + e], inp[15 * BATCH + e], inp[16 * BATCH + e], vtx, vty, vtz,
+            nx, ny, nz, sd, fn, kt, gt, mu, dt)
+        out[0 * BATCH + e] = hx * keep  # apart: the spring is forgotten
+        out[1 * BATCH + e] = hy * keep
+        out[2 * BATCH + e] = hz * keep
         out[3 * BATCH + e] = fn * nx + ftx
         out[4 * BATCH + e] = fn * ny + fty
         out[5 * BATCH + e] = fn * nz + ftz
@@ -176,7 +148,6 @@ def pair_forces(x, v, w, rad, pi, pj, hist, f, t, hf, ht, cb, eb, hoff, k, gn, k
     batch buffers (contents do not matter).
     """
     nchunks = cb.shape[0] - 1
-    gt_kt = gt / kt if kt > 0.0 else 0.0
     for c in prange(nchunks):
         hi = cb[c + 1]
         ho = hoff[c] - hi  # halo row of partner j >= hi: ho + j
@@ -205,7 +176,7 @@ def pair_forces(x, v, w, rad, pi, pj, hist, f, t, hf, ht, cb, eb, hoff, k, gn, k
                 inp[14 * BATCH + q] = hist[e, 0]
                 inp[15 * BATCH + q] = hist[e, 1]
                 inp[16 * BATCH + q] = hist[e, 2]
-            _contact_batch(m, inp, out, k, gn, kt, gt_kt, gt, mu, dt)
+            _contact_batch(m, inp, out, k, gn, kt, gt, mu, dt)
             for q in range(m):
                 e = e0 + q
                 i = pi[e]
