@@ -198,11 +198,6 @@ class DemSystem:
         self.hist = np.zeros((0, 3))
         self._list_width = INITIAL_MAX_NEIGHBOURS
 
-    @property
-    def nn(self) -> np.ndarray:
-        """Half-list partners per particle."""
-        return np.diff(self.nstart)
-
     def rebuild(self) -> None:
         """Re-sort the particles in cell order and rebuild the half neighbour list (keeps history)."""
         p = self.params
