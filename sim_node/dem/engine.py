@@ -255,8 +255,15 @@ class DemSystem:
         self.hoff = np.zeros(2, np.int64)
         self.hf = np.zeros((0, 3))
         self.ht = np.zeros((0, 3))
-        self.max_disp2 = np.zeros(self.nchunks)
-        self.wall_force = np.zeros((self.nchunks, 6))
+        self._per_chunk_buffers(self.nchunks)
+
+    def _per_chunk_buffers(self, nchunks: int) -> None:
+        """(Re)allocate what each force-loop chunk owns: its largest displacement, its wall
+        forces and its batch scratch (see :func:`.kernels.pair_forces`)."""
+        self.max_disp2 = np.zeros(nchunks)
+        self.wall_force = np.zeros((nchunks, 6))
+        self.scratch_in = np.zeros((nchunks, K.NIN * K.BATCH))
+        self.scratch_out = np.zeros((nchunks, K.NOUT * K.BATCH))
 
     def _chunk_layout(self) -> None:
         """Force-loop chunks of the new list and their halos (see :mod:`.kernels`)."""
@@ -265,16 +272,12 @@ class DemSystem:
         if self.f.shape[0] != n:
             self._resize_particle_buffers()
         self.cb, self.eb, self.hoff = K.chunk_layout(self.nstart, self.pj, nchunks)
-        if getattr(self, "scratch_in", np.zeros((0, 0))).shape[0] != nchunks:
-            self.scratch_in = np.zeros((nchunks, K.NIN * K.BATCH))
-            self.scratch_out = np.zeros((nchunks, K.NOUT * K.BATCH))
         size = int(self.hoff[-1])
         if self.hf.shape[0] < size:  # halos are all zero between steps
             self.hf = np.zeros((size, 3))
             self.ht = np.zeros((size, 3))
         if self.max_disp2.shape[0] != nchunks:
-            self.max_disp2 = np.zeros(nchunks)
-            self.wall_force = np.zeros((nchunks, 6))
+            self._per_chunk_buffers(nchunks)
 
     # ------------------------------------------------------------------ stepping
     def run(self, steps: int, progress: bool = False, trace: np.ndarray | None = None,

@@ -139,6 +139,17 @@ def _contact_batch(m, inp, out, k, gn, kt, gt, mu, dt):
         out[11 * BATCH + e] = aj * cz
 
 
+@njit(cache=True, fastmath=True, inline="always")
+def _take_reaction(f, t, row, fx, fy, fz, tx, ty, tz):
+    """Partner j's side of a pair: minus the force, minus its torque, into row ``row``."""
+    f[row, 0] -= fx
+    f[row, 1] -= fy
+    f[row, 2] -= fz
+    t[row, 0] -= tx
+    t[row, 1] -= ty
+    t[row, 2] -= tz
+
+
 @njit(cache=True, fastmath=True, error_model="numpy", parallel=True)
 def pair_forces(x, v, w, rad, pi, pj, hist, f, t, hf, ht, cb, eb, hoff, k, gn, kt, gt, mu, dt,
                 scratch_in, scratch_out):
@@ -193,21 +204,13 @@ def pair_forces(x, v, w, rad, pi, pj, hist, f, t, hf, ht, cb, eb, hoff, k, gn, k
                 t[i, 0] -= out[6 * BATCH + q]
                 t[i, 1] -= out[7 * BATCH + q]
                 t[i, 2] -= out[8 * BATCH + q]
+                tjx = out[9 * BATCH + q]
+                tjy = out[10 * BATCH + q]
+                tjz = out[11 * BATCH + q]
                 if j < hi:
-                    f[j, 0] -= fx
-                    f[j, 1] -= fy
-                    f[j, 2] -= fz
-                    t[j, 0] -= out[9 * BATCH + q]
-                    t[j, 1] -= out[10 * BATCH + q]
-                    t[j, 2] -= out[11 * BATCH + q]
+                    _take_reaction(f, t, j, fx, fy, fz, tjx, tjy, tjz)
                 else:
-                    hq = ho + j
-                    hf[hq, 0] -= fx
-                    hf[hq, 1] -= fy
-                    hf[hq, 2] -= fz
-                    ht[hq, 0] -= out[9 * BATCH + q]
-                    ht[hq, 1] -= out[10 * BATCH + q]
-                    ht[hq, 2] -= out[11 * BATCH + q]
+                    _take_reaction(hf, ht, ho + j, fx, fy, fz, tjx, tjy, tjz)
 
 
 @njit(cache=True)
