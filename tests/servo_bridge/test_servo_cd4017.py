@@ -11,14 +11,19 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from sandswim_core.config import default_config
-from servo_bridge.cd4017 import (FrameCapacityError, plan_layout, pulses_from_edges,
-                                 schedule_frame, layout_from_config)
+from servo_bridge.cd4017 import (MAX_COUNTERS, FrameCapacityError, channels_per_counter,
+                                 layout_from_config, plan_layout, pulses_from_edges,
+                                 schedule_frame)
 
 SANDSWIM = [str(Path(sys.executable).with_name("sandswim"))]
 
 
+#: The most 2400 us channels the supported counters carry (4 counters x 7 = 28).
+MAX_CHANNELS_2400 = MAX_COUNTERS * channels_per_counter(2400)
+
+
 @settings(max_examples=300, deadline=None, derandomize=True)
-@given(pulses=st.lists(st.integers(500, 2400), min_size=1, max_size=36))
+@given(pulses=st.lists(st.integers(500, 2400), min_size=1, max_size=MAX_CHANNELS_2400))
 def test_edges_reproduce_every_pulse(pulses):
     layout = plan_layout(len(pulses), 2400)
     sched = schedule_frame(pulses, layout)
@@ -30,6 +35,13 @@ def test_edges_reproduce_every_pulse(pulses):
         assert c.gap_us == 20000 - c.reset_us and c.gap_us >= 3000 and c.gap_us > max(c.pulses_us)
         got += pulses_from_edges(c.clock_edges_us, c.reset_us)
     assert got == pulses
+
+
+def test_one_channel_past_capacity_is_refused():
+    assert MAX_CHANNELS_2400 == 28
+    assert len(plan_layout(MAX_CHANNELS_2400, 2400).counter_channels) == MAX_COUNTERS
+    with pytest.raises(FrameCapacityError, match=r"counters: 1..4 are supported \(29 channels need 5\)"):
+        plan_layout(MAX_CHANNELS_2400 + 1, 2400)
 
 
 def test_six_servo_frame_numbers():
