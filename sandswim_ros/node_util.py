@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import signal
+import threading
 from typing import Iterable
 
 from .topics import DIAGNOSTICS, qos_for
@@ -48,8 +49,31 @@ class Diagnostics:
         self._pub.publish(arr)
 
 
+def init_ros(context=None) -> None:
+    """``rclpy.init`` without rclpy's own signal handlers; pair it with :func:`run_nodes`.
+
+    rclpy's handler shuts the context down the moment Ctrl-C arrives, while a node's own thread
+    (the bridge heartbeat, the controller's frame clock) may be about to publish: "Failed to
+    publish: publisher's context is invalid". Without it, Ctrl-C and SIGTERM end the spin of
+    :func:`run_nodes`, which destroys the nodes (stopping their threads) before it shuts the
+    context down.
+    """
+    import rclpy
+    from rclpy.signals import SignalHandlerOptions
+
+    rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
+
+
+#: How often the spin loop of :func:`run_nodes` looks for a stop request (s).
+STOP_POLL_S = 0.1
+
+
 def run_nodes(nodes: Iterable, context=None, multithreaded: bool = False) -> None:
-    """Spin ``nodes`` until Ctrl-C / SIGTERM, then destroy them and shut the context down."""
+    """Spin ``nodes`` until Ctrl-C / SIGTERM, then destroy them and shut the context down.
+
+    The shutdown is ordered: nodes first (each ``destroy_node`` stops its own threads), the
+    context last, so no thread publishes into a dead context. Start ROS with :func:`init_ros`.
+    """
     import rclpy
     from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor, SingleThreadedExecutor
 
@@ -57,13 +81,18 @@ def run_nodes(nodes: Iterable, context=None, multithreaded: bool = False) -> Non
     executor = (MultiThreadedExecutor if multithreaded else SingleThreadedExecutor)(context=context)
     for n in nodes:
         executor.add_node(n)
+    stop = threading.Event()
 
     def _stop(signum, frame):
-        raise KeyboardInterrupt
+        stop.set()
 
-    signal.signal(signal.SIGTERM, _stop)
+    # SIGINT too: a process started in the background has SIGINT ignored
+    previous = {sig: signal.signal(sig, _stop) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
-        executor.spin()
+        # spin_once with a timeout: a signal does not interrupt the DDS wait, so a plain spin()
+        # would notice it only at the next callback
+        while not stop.is_set() and rclpy.ok(context=context):
+            executor.spin_once(timeout_sec=STOP_POLL_S)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
@@ -72,3 +101,5 @@ def run_nodes(nodes: Iterable, context=None, multithreaded: bool = False) -> Non
         executor.shutdown()
         if rclpy.ok(context=context):
             rclpy.shutdown(context=context)
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)

@@ -33,11 +33,12 @@ def apply_isolated_env(domain_id: int | None = None) -> dict[str, str]:
 
 def new_context():
     """A fresh, initialised rclpy context (shut it down with :func:`close_context`)."""
-    import rclpy
     from rclpy.context import Context
 
+    from .node_util import init_ros
+
     ctx = Context()
-    rclpy.init(context=ctx)
+    init_ros(ctx)
     return ctx
 
 

@@ -250,17 +250,10 @@ class SimNode(Node):
 def main(cfg: RunConfig, effects=None, context=None, **kwargs) -> None:
     """Run the simulated robot until Ctrl-C (or ``duration`` s of sim time)."""
     import rclpy
-    from rclpy.signals import SignalHandlerOptions
 
-    from sandswim_ros.node_util import run_nodes
+    from sandswim_ros.node_util import init_ros, run_nodes
 
     if not rclpy.ok(context=context):
-        # Ctrl-C must stop the spin (KeyboardInterrupt), not shut the context down under a
-        # running timer callback that is publishing
-        rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
-    import signal
-
-    # SIGINT -> KeyboardInterrupt even when started with SIGINT ignored (background job)
-    signal.signal(signal.SIGINT, signal.default_int_handler)
+        init_ros(context)
     node = SimNode(cfg, effects, context=context, **kwargs)
     run_nodes([node], context=context)

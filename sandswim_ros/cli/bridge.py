@@ -44,8 +44,9 @@ def run(args) -> int:
     from sandswim_core.errors import UserError
 
     cfg = load_config(args.config)
-    rclpy.init()
-    from sandswim_ros.node_util import run_nodes
+    from sandswim_ros.node_util import init_ros, run_nodes
+
+    init_ros()
     from servo_bridge.node import ServoBridgeNode
 
     try:

@@ -50,7 +50,7 @@ def run(args) -> int:
     check_wave(cfg.wave, cfg.servo, args.allow_saturation)  # refuse before touching ROS
 
     from controller.node import ControllerNode
-    from sandswim_ros.node_util import run_nodes
+    from sandswim_ros.node_util import init_ros, run_nodes
 
     # The frame thread must get the GIL back promptly when its deadline comes.
     sys.setswitchinterval(0.0005)
@@ -60,7 +60,7 @@ def run(args) -> int:
         from sandswim_core.realtime import set_realtime
 
         set_realtime(args.realtime_priority)
-    rclpy.init()
+    init_ros()
     node = ControllerNode(cfg, autostart=not args.no_autostart,
                           allow_saturation=args.allow_saturation,
                           wait_for_subscribers=args.wait_for_subscribers, max_frames=args.frames,

@@ -42,7 +42,6 @@ def run(args) -> int:
     import threading
 
     import rclpy
-    from rclpy.signals import SignalHandlerOptions
 
     from sandswim_core.errors import UserError
     from sandswim_ros.bag import BagReader
@@ -60,7 +59,9 @@ def run(args) -> int:
         from sandswim_ros.bag.dds import apply_large_sample_profile
 
         apply_large_sample_profile()
-    rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
+    from sandswim_ros.node_util import init_ros
+
+    init_ros()
     node = rclpy.create_node("sandswim_player")
     try:
         player = Player(node, reader, args.topics, clock=args.clock)

@@ -43,7 +43,6 @@ def run(args) -> int:
     import threading
 
     import rclpy
-    from rclpy.signals import SignalHandlerOptions
 
     from sandswim_core.errors import UserError
     from sandswim_ros.bag.record import record
@@ -70,7 +69,9 @@ def run(args) -> int:
         from sandswim_ros.bag.dds import apply_large_sample_profile
 
         apply_large_sample_profile()
-    rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
+    from sandswim_ros.node_util import init_ros
+
+    init_ros()
     try:
         stats = record(args.out, args.topics or None, duration=args.duration, stop=stop,
                        chunk_seconds=args.chunk_seconds, compression=args.compression,

@@ -125,7 +125,9 @@ def run(args) -> int:
 
     import rclpy
 
-    rclpy.init()
+    from sandswim_ros.node_util import init_ros
+
+    init_ros()  # the graph's own SIGINT/SIGTERM handlers stop it in order
     config_node = publish_run_config(cfg.to_yaml())
     graph = Graph(build_nodes(args, str(cfg_path), workdir), cfg.to_yaml(), log_dir, env=env)
     signal.signal(signal.SIGINT, graph.request_stop)

@@ -83,7 +83,6 @@ def register(sub) -> None:
 
 
 def run_live(args) -> int:
-    import rclpy
     from rclpy.parameter import Parameter
 
     from sandswim_core.config import load_config
@@ -91,10 +90,10 @@ def run_live(args) -> int:
 
     calib = load_calibration(args.calibration)   # refuse a bad file before touching ROS
     cfg = load_config(args.config)
-    from sandswim_ros.node_util import run_nodes
+    from sandswim_ros.node_util import init_ros, run_nodes
     from tracking.node import TrackerNode
 
-    rclpy.init()
+    init_ros()
     node = TrackerNode(calib, cfg, parameter_overrides=[
         Parameter("calibration", value=str(args.calibration)),
         Parameter("publish_predicted", value=not args.no_predicted),
