@@ -43,6 +43,10 @@ def _dem_args(p: argparse.ArgumentParser) -> None:
                         "shorten only for quick checks: an unsettled bed is not the standard bed)")
     p.add_argument("--threads", type=_positive_int, default=None,
                    help="numba threads (default: all cores, NUMBA_NUM_THREADS)")
+    p.add_argument("--threading", choices=("team", "pool"), default="team",
+                   help="team (default): persistent threads meeting at spin barriers; pool: "
+                        "numba's thread pool, one launch per phase (the same numbers, slower; "
+                        "for comparison). The team's spin-waits count as CPU time.")
     p.add_argument("--seed", type=int, default=0, help="seed of the lattice jitter (default 0)")
     p.add_argument("--bed", metavar="BED.npz", default=None,
                    help="start from a saved bed (e.g. one settled earlier with --save) instead of "
@@ -68,6 +72,7 @@ def _dem_run(args) -> int:
     else:
         x, rad, params = standard_bed(args.particles, seed=args.seed)
         system = DemSystem(x, rad, params, threads=args.threads)
+    system.persistent_threads = args.threading == "team"
     show = not args.json
     system.run(20, desc="compile")  # JIT warm-up (cached after the first run), not timed
     t0 = time.perf_counter()
@@ -82,7 +87,7 @@ def _dem_run(args) -> int:
     result = {
         "particles": system.n, "steps": args.steps, "wall_s": round(wall, 6),
         "particle_steps_per_s": system.n * args.steps / wall, "threads": system.threads,
-        "settle_steps": args.settle_steps, "settle_wall_s": round(settle_s, 3),
+        "threading": args.threading, "settle_steps": args.settle_steps, "settle_wall_s": round(settle_s, 3),
         "rebuilds_timed": system.rebuilds - rebuilds0,
         "bed_height_m": round(system.surface_height(), 5),
         "load_average": round(os.getloadavg()[0], 2),
@@ -93,7 +98,7 @@ def _dem_run(args) -> int:
         print(json.dumps(result))
     else:
         print(f"{result['particles']} spheres, {args.steps} steps in {wall:.2f} s on "
-              f"{result['threads']} thread(s): {result['particle_steps_per_s']:.3g} particle-steps/s "
+              f"{result['threads']} thread(s) ({args.threading}): {result['particle_steps_per_s']:.3g} particle-steps/s "
               f"(settling {args.settle_steps} steps took {settle_s:.1f} s; bed height "
               f"{result['bed_height_m'] * 1000:.1f} mm; {result['rebuilds_timed']} list rebuilds while timed)")
     return 0

@@ -23,6 +23,7 @@ import numpy as np
 from sandswim_core.errors import UserError
 
 from . import kernels as K
+from . import team
 from .params import DemParams
 
 log = logging.getLogger(__name__)
@@ -119,6 +120,9 @@ class DemSystem:
         #: force-loop chunks (at most; fewer for tiny systems): ``chunks`` or CHUNKS_PER_THREAD
         #: per thread (one for a single thread)
         self.nchunks = int(chunks or (1 if self.threads == 1 else CHUNKS_PER_THREAD * self.threads))
+        #: without bodies, step with a persistent thread team (team.py) rather than numba's
+        #: thread pool; both give the same numbers, the team is faster (False: compare them)
+        self.persistent_threads = True
         self.x = x.copy()
         self.v = np.zeros((n, 3)) if velocities is None else np.ascontiguousarray(velocities, float).copy()
         self.w = np.zeros((n, 3))
@@ -330,6 +334,15 @@ class DemSystem:
 
     def _advance(self, chunk: int, tr: np.ndarray):
         p = self.params
+        if (self.persistent_threads and self.bshape.shape[0] == 0
+                and team.usable(self.threads)):
+            # no bodies: a persistent thread team, no thread-pool launch per phase (team.py)
+            return team.shared(self.threads).advance(
+                chunk, self.x, self.v, self.w, self.rad, self.inv_m, self.inv_i, self.x_ref,
+                self.pi, self.pj, self.hist, self.f, self.t, self.hf, self.ht, self.cb, self.eb,
+                self.hoff, self.scratch_in, self.scratch_out, self.whist, self.wall_lo,
+                self.wall_hi, self.wall_on, self.wall_force, self.wall_force_sum, p.gravity, p.k,
+                p.G_n, p.kt, p.G_t, p.mu_pp, p.mu_pw, p.dt, p.skin, self.max_disp2)
         return K.advance(
             chunk, self.x, self.v, self.w, self.rad, self.inv_m, self.inv_i, self.x_ref,
             self.pi, self.pj, self.hist, self.f, self.t, self.hf, self.ht, self.cb,

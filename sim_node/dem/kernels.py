@@ -150,6 +150,63 @@ def _take_reaction(f, t, row, fx, fy, fz, tx, ty, tz):
     t[row, 2] -= tz
 
 
+@njit(cache=True, fastmath=True, error_model="numpy", inline="always")
+def _pair_chunk(c, x, v, w, rad, pi, pj, hist, f, t, hf, ht, cb, eb, hoff, k, gn, kt, gt, mu, dt,
+                scratch_in, scratch_out):
+    """Chunk ``c`` of :func:`pair_forces` (shared by the thread team of :mod:`.team`)."""
+    hi = cb[c + 1]
+    ho = hoff[c] - hi  # halo row of partner j >= hi: ho + j
+    inp = scratch_in[c]
+    out = scratch_out[c]
+    for e0 in range(eb[c], eb[c + 1], BATCH):
+        m = min(BATCH, eb[c + 1] - e0)
+        for q in range(m):
+            e = e0 + q
+            i = pi[e]
+            j = pj[e]
+            inp[0 * BATCH + q] = x[i, 0] - x[j, 0]
+            inp[1 * BATCH + q] = x[i, 1] - x[j, 1]
+            inp[2 * BATCH + q] = x[i, 2] - x[j, 2]
+            inp[3 * BATCH + q] = v[i, 0] - v[j, 0]
+            inp[4 * BATCH + q] = v[i, 1] - v[j, 1]
+            inp[5 * BATCH + q] = v[i, 2] - v[j, 2]
+            inp[6 * BATCH + q] = w[i, 0]
+            inp[7 * BATCH + q] = w[i, 1]
+            inp[8 * BATCH + q] = w[i, 2]
+            inp[9 * BATCH + q] = w[j, 0]
+            inp[10 * BATCH + q] = w[j, 1]
+            inp[11 * BATCH + q] = w[j, 2]
+            inp[12 * BATCH + q] = rad[i]
+            inp[13 * BATCH + q] = rad[j]
+            inp[14 * BATCH + q] = hist[e, 0]
+            inp[15 * BATCH + q] = hist[e, 1]
+            inp[16 * BATCH + q] = hist[e, 2]
+        _contact_batch(m, inp, out, k, gn, kt, gt, mu, dt)
+        for q in range(m):
+            e = e0 + q
+            i = pi[e]
+            j = pj[e]
+            hist[e, 0] = out[0 * BATCH + q]
+            hist[e, 1] = out[1 * BATCH + q]
+            hist[e, 2] = out[2 * BATCH + q]
+            fx = out[3 * BATCH + q]
+            fy = out[4 * BATCH + q]
+            fz = out[5 * BATCH + q]
+            f[i, 0] += fx
+            f[i, 1] += fy
+            f[i, 2] += fz
+            t[i, 0] -= out[6 * BATCH + q]
+            t[i, 1] -= out[7 * BATCH + q]
+            t[i, 2] -= out[8 * BATCH + q]
+            tjx = out[9 * BATCH + q]
+            tjy = out[10 * BATCH + q]
+            tjz = out[11 * BATCH + q]
+            if j < hi:
+                _take_reaction(f, t, j, fx, fy, fz, tjx, tjy, tjz)
+            else:
+                _take_reaction(hf, ht, ho + j, fx, fy, fz, tjx, tjy, tjz)
+
+
 @njit(cache=True, fastmath=True, error_model="numpy", parallel=True)
 def pair_forces(x, v, w, rad, pi, pj, hist, f, t, hf, ht, cb, eb, hoff, k, gn, kt, gt, mu, dt,
                 scratch_in, scratch_out):
@@ -158,59 +215,9 @@ def pair_forces(x, v, w, rad, pi, pj, hist, f, t, hf, ht, cb, eb, hoff, k, gn, k
     ``scratch_in`` (nchunks, NIN*BATCH) and ``scratch_out`` (nchunks, NOUT*BATCH): per-chunk
     batch buffers (contents do not matter).
     """
-    nchunks = cb.shape[0] - 1
-    for c in prange(nchunks):
-        hi = cb[c + 1]
-        ho = hoff[c] - hi  # halo row of partner j >= hi: ho + j
-        inp = scratch_in[c]
-        out = scratch_out[c]
-        for e0 in range(eb[c], eb[c + 1], BATCH):
-            m = min(BATCH, eb[c + 1] - e0)
-            for q in range(m):
-                e = e0 + q
-                i = pi[e]
-                j = pj[e]
-                inp[0 * BATCH + q] = x[i, 0] - x[j, 0]
-                inp[1 * BATCH + q] = x[i, 1] - x[j, 1]
-                inp[2 * BATCH + q] = x[i, 2] - x[j, 2]
-                inp[3 * BATCH + q] = v[i, 0] - v[j, 0]
-                inp[4 * BATCH + q] = v[i, 1] - v[j, 1]
-                inp[5 * BATCH + q] = v[i, 2] - v[j, 2]
-                inp[6 * BATCH + q] = w[i, 0]
-                inp[7 * BATCH + q] = w[i, 1]
-                inp[8 * BATCH + q] = w[i, 2]
-                inp[9 * BATCH + q] = w[j, 0]
-                inp[10 * BATCH + q] = w[j, 1]
-                inp[11 * BATCH + q] = w[j, 2]
-                inp[12 * BATCH + q] = rad[i]
-                inp[13 * BATCH + q] = rad[j]
-                inp[14 * BATCH + q] = hist[e, 0]
-                inp[15 * BATCH + q] = hist[e, 1]
-                inp[16 * BATCH + q] = hist[e, 2]
-            _contact_batch(m, inp, out, k, gn, kt, gt, mu, dt)
-            for q in range(m):
-                e = e0 + q
-                i = pi[e]
-                j = pj[e]
-                hist[e, 0] = out[0 * BATCH + q]
-                hist[e, 1] = out[1 * BATCH + q]
-                hist[e, 2] = out[2 * BATCH + q]
-                fx = out[3 * BATCH + q]
-                fy = out[4 * BATCH + q]
-                fz = out[5 * BATCH + q]
-                f[i, 0] += fx
-                f[i, 1] += fy
-                f[i, 2] += fz
-                t[i, 0] -= out[6 * BATCH + q]
-                t[i, 1] -= out[7 * BATCH + q]
-                t[i, 2] -= out[8 * BATCH + q]
-                tjx = out[9 * BATCH + q]
-                tjy = out[10 * BATCH + q]
-                tjz = out[11 * BATCH + q]
-                if j < hi:
-                    _take_reaction(f, t, j, fx, fy, fz, tjx, tjy, tjz)
-                else:
-                    _take_reaction(hf, ht, ho + j, fx, fy, fz, tjx, tjy, tjz)
+    for c in prange(cb.shape[0] - 1):
+        _pair_chunk(c, x, v, w, rad, pi, pj, hist, f, t, hf, ht, cb, eb, hoff, k, gn, kt, gt, mu,
+                    dt, scratch_in, scratch_out)
 
 
 @njit(cache=True)
@@ -286,6 +293,129 @@ def _wall_contact(i, wall, nx, ny, nz, delta, v, w, rad, whist, k, gn, kt, gt, m
     return (fn * nx + ftx, fn * ny + fty, fn * nz + ftz, -ri * cx, -ri * cy, -ri * cz)
 
 
+@njit(cache=True, fastmath=True, inline="always")
+def _integrate_chunk(c, x, v, w, rad, inv_m, inv_i, x_ref, f, t, hf, ht, cb, hoff, whist, wall_lo,
+                     wall_hi, wall_on, wall_force, g, k, gn, kt, gt, mu_w, dt, skin, max_disp2):
+    """Chunk ``c`` of :func:`integrate` (shared by the thread team of :mod:`.team`)."""
+    lo = cb[c]
+    hi = cb[c + 1]
+    # halos of earlier chunks that reach into this one
+    for c2 in range(c):
+        h0 = cb[c2 + 1]
+        a = max(lo, h0)
+        b = min(hi, h0 + hoff[c2 + 1] - hoff[c2])
+        base = hoff[c2] - h0
+        for i in range(a, b):
+            q = base + i
+            f[i, 0] += hf[q, 0]
+            f[i, 1] += hf[q, 1]
+            f[i, 2] += hf[q, 2]
+            t[i, 0] += ht[q, 0]
+            t[i, 1] += ht[q, 1]
+            t[i, 2] += ht[q, 2]
+            hf[q, 0] = 0.0
+            hf[q, 1] = 0.0
+            hf[q, 2] = 0.0
+            ht[q, 0] = 0.0
+            ht[q, 1] = 0.0
+            ht[q, 2] = 0.0
+    dmax = 0.0
+    wf0 = 0.0
+    wf1 = 0.0
+    wf2 = 0.0
+    wf3 = 0.0
+    wf4 = 0.0
+    wf5 = 0.0
+    for i in range(lo, hi):
+        fx = f[i, 0]
+        fy = f[i, 1]
+        fz = f[i, 2]
+        tx = t[i, 0]
+        ty = t[i, 1]
+        tz = t[i, 2]
+        f[i, 0] = 0.0
+        f[i, 1] = 0.0
+        f[i, 2] = 0.0
+        t[i, 0] = 0.0
+        t[i, 1] = 0.0
+        t[i, 2] = 0.0
+        ri = rad[i]
+        # walls: only particles within a skin of a wall do the full check (which also
+        # clears the history of walls they left; they cannot cross the band in one step)
+        band = ri + skin
+        if (x[i, 0] - wall_lo[0] < band or wall_hi[0] - x[i, 0] < band
+                or x[i, 1] - wall_lo[1] < band or wall_hi[1] - x[i, 1] < band
+                or x[i, 2] - wall_lo[2] < band or wall_hi[2] - x[i, 2] < band):
+            for ax in range(3):
+                for side in range(2):
+                    wl = 2 * ax + side
+                    if side == 0:
+                        delta = ri - (x[i, ax] - wall_lo[ax])
+                    else:
+                        delta = ri - (wall_hi[ax] - x[i, ax])
+                    if wall_on[wl] and delta > 0.0:
+                        nx = 0.0
+                        ny = 0.0
+                        nz = 0.0
+                        sgn = 1.0 if side == 0 else -1.0
+                        if ax == 0:
+                            nx = sgn
+                        elif ax == 1:
+                            ny = sgn
+                        else:
+                            nz = sgn
+                        wfx, wfy, wfz, wtx, wty, wtz = _wall_contact(
+                            i, wl, nx, ny, nz, delta, v, w, rad, whist, k, gn, kt, gt, mu_w, dt)
+                        fx += wfx
+                        fy += wfy
+                        fz += wfz
+                        tx += wtx
+                        ty += wty
+                        tz += wtz
+                        fnw = wfx * nx + wfy * ny + wfz * nz
+                        if wl == 0:
+                            wf0 += fnw
+                        elif wl == 1:
+                            wf1 += fnw
+                        elif wl == 2:
+                            wf2 += fnw
+                        elif wl == 3:
+                            wf3 += fnw
+                        elif wl == 4:
+                            wf4 += fnw
+                        else:
+                            wf5 += fnw
+                    else:
+                        whist[i, wl, 0] = 0.0
+                        whist[i, wl, 1] = 0.0
+                        whist[i, wl, 2] = 0.0
+        im = inv_m[i]
+        ii = inv_i[i]
+        v[i, 0] += fx * im * dt
+        v[i, 1] += fy * im * dt
+        v[i, 2] += (fz * im - g) * dt
+        w[i, 0] += tx * ii * dt
+        w[i, 1] += ty * ii * dt
+        w[i, 2] += tz * ii * dt
+        x[i, 0] += v[i, 0] * dt
+        x[i, 1] += v[i, 1] * dt
+        x[i, 2] += v[i, 2] * dt
+        ddx = x[i, 0] - x_ref[i, 0]
+        ddy = x[i, 1] - x_ref[i, 1]
+        ddz = x[i, 2] - x_ref[i, 2]
+        d2 = ddx * ddx + ddy * ddy + ddz * ddz
+        if d2 > dmax:
+            dmax = d2
+    # one write per chunk (rows of neighbouring chunks share cache lines)
+    wall_force[c, 0] = wf0
+    wall_force[c, 1] = wf1
+    wall_force[c, 2] = wf2
+    wall_force[c, 3] = wf3
+    wall_force[c, 4] = wf4
+    wall_force[c, 5] = wf5
+    max_disp2[c] = dmax
+
+
 @njit(cache=True, fastmath=True, parallel=True)
 def integrate(x, v, w, rad, inv_m, inv_i, x_ref, f, t, hf, ht, cb, hoff, whist, wall_lo, wall_hi,
               wall_on, wall_force, g, k, gn, kt, gt, mu_w, dt, skin, max_disp2):
@@ -296,125 +426,10 @@ def integrate(x, v, w, rad, inv_m, inv_i, x_ref, f, t, hf, ht, cb, hoff, whist, 
     ``wall_force[c, wall]`` the normal force (N) chunk c's particles put on each wall.
     Walls: 0 x-, 1 x+, 2 y-, 3 y+, 4 z- (floor), 5 z+ (lid); ``wall_on`` switches them.
     """
-    nchunks = cb.shape[0] - 1
-    for c in prange(nchunks):
-        lo = cb[c]
-        hi = cb[c + 1]
-        # halos of earlier chunks that reach into this one
-        for c2 in range(c):
-            h0 = cb[c2 + 1]
-            a = max(lo, h0)
-            b = min(hi, h0 + hoff[c2 + 1] - hoff[c2])
-            base = hoff[c2] - h0
-            for i in range(a, b):
-                q = base + i
-                f[i, 0] += hf[q, 0]
-                f[i, 1] += hf[q, 1]
-                f[i, 2] += hf[q, 2]
-                t[i, 0] += ht[q, 0]
-                t[i, 1] += ht[q, 1]
-                t[i, 2] += ht[q, 2]
-                hf[q, 0] = 0.0
-                hf[q, 1] = 0.0
-                hf[q, 2] = 0.0
-                ht[q, 0] = 0.0
-                ht[q, 1] = 0.0
-                ht[q, 2] = 0.0
-        dmax = 0.0
-        wf0 = 0.0
-        wf1 = 0.0
-        wf2 = 0.0
-        wf3 = 0.0
-        wf4 = 0.0
-        wf5 = 0.0
-        for i in range(lo, hi):
-            fx = f[i, 0]
-            fy = f[i, 1]
-            fz = f[i, 2]
-            tx = t[i, 0]
-            ty = t[i, 1]
-            tz = t[i, 2]
-            f[i, 0] = 0.0
-            f[i, 1] = 0.0
-            f[i, 2] = 0.0
-            t[i, 0] = 0.0
-            t[i, 1] = 0.0
-            t[i, 2] = 0.0
-            ri = rad[i]
-            # walls: only particles within a skin of a wall do the full check (which also
-            # clears the history of walls they left; they cannot cross the band in one step)
-            band = ri + skin
-            if (x[i, 0] - wall_lo[0] < band or wall_hi[0] - x[i, 0] < band
-                    or x[i, 1] - wall_lo[1] < band or wall_hi[1] - x[i, 1] < band
-                    or x[i, 2] - wall_lo[2] < band or wall_hi[2] - x[i, 2] < band):
-                for ax in range(3):
-                    for side in range(2):
-                        wl = 2 * ax + side
-                        if side == 0:
-                            delta = ri - (x[i, ax] - wall_lo[ax])
-                        else:
-                            delta = ri - (wall_hi[ax] - x[i, ax])
-                        if wall_on[wl] and delta > 0.0:
-                            nx = 0.0
-                            ny = 0.0
-                            nz = 0.0
-                            sgn = 1.0 if side == 0 else -1.0
-                            if ax == 0:
-                                nx = sgn
-                            elif ax == 1:
-                                ny = sgn
-                            else:
-                                nz = sgn
-                            wfx, wfy, wfz, wtx, wty, wtz = _wall_contact(
-                                i, wl, nx, ny, nz, delta, v, w, rad, whist, k, gn, kt, gt, mu_w, dt)
-                            fx += wfx
-                            fy += wfy
-                            fz += wfz
-                            tx += wtx
-                            ty += wty
-                            tz += wtz
-                            fnw = wfx * nx + wfy * ny + wfz * nz
-                            if wl == 0:
-                                wf0 += fnw
-                            elif wl == 1:
-                                wf1 += fnw
-                            elif wl == 2:
-                                wf2 += fnw
-                            elif wl == 3:
-                                wf3 += fnw
-                            elif wl == 4:
-                                wf4 += fnw
-                            else:
-                                wf5 += fnw
-                        else:
-                            whist[i, wl, 0] = 0.0
-                            whist[i, wl, 1] = 0.0
-                            whist[i, wl, 2] = 0.0
-            im = inv_m[i]
-            ii = inv_i[i]
-            v[i, 0] += fx * im * dt
-            v[i, 1] += fy * im * dt
-            v[i, 2] += (fz * im - g) * dt
-            w[i, 0] += tx * ii * dt
-            w[i, 1] += ty * ii * dt
-            w[i, 2] += tz * ii * dt
-            x[i, 0] += v[i, 0] * dt
-            x[i, 1] += v[i, 1] * dt
-            x[i, 2] += v[i, 2] * dt
-            ddx = x[i, 0] - x_ref[i, 0]
-            ddy = x[i, 1] - x_ref[i, 1]
-            ddz = x[i, 2] - x_ref[i, 2]
-            d2 = ddx * ddx + ddy * ddy + ddz * ddz
-            if d2 > dmax:
-                dmax = d2
-        # one write per chunk (rows of neighbouring chunks share cache lines)
-        wall_force[c, 0] = wf0
-        wall_force[c, 1] = wf1
-        wall_force[c, 2] = wf2
-        wall_force[c, 3] = wf3
-        wall_force[c, 4] = wf4
-        wall_force[c, 5] = wf5
-        max_disp2[c] = dmax
+    for c in prange(cb.shape[0] - 1):
+        _integrate_chunk(c, x, v, w, rad, inv_m, inv_i, x_ref, f, t, hf, ht, cb, hoff, whist,
+                         wall_lo, wall_hi, wall_on, wall_force, g, k, gn, kt, gt, mu_w, dt, skin,
+                         max_disp2)
 
 
 # --------------------------------------------------------------------------------------------

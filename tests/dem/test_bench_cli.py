@@ -15,7 +15,7 @@ def test_bench_dem_json_has_the_contract_fields():
                        capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr[-2000:]
     out = json.loads(r.stdout.strip().splitlines()[-1])
-    assert out["steps"] == 40 and out["threads"] == 1
+    assert out["steps"] == 40 and out["threads"] == 1 and out["threading"] == "team"
     assert 300 <= out["particles"] <= 500     # the recipe rounds to whole lattice columns
     assert out["wall_s"] > 0 and out["cpu_s"] > 0
     # the rate is particles x steps / wall (wall_s is rounded to the microsecond)

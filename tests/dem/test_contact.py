@@ -173,3 +173,25 @@ def test_chunked_force_loop_matches_the_serial_one():
     assert serial.rebuilds > 2 and np.linalg.norm(serial.v, axis=1).max() > 0.05
     np.testing.assert_allclose(chunked.positions_by_id(), serial.positions_by_id(), rtol=0, atol=1e-12)
     np.testing.assert_allclose(chunked.wall_force_sum, serial.wall_force_sum, rtol=1e-9)
+
+
+def test_thread_team_matches_the_thread_pool(monkeypatch):
+    """The persistent thread team (team.py: spin barriers, fixed chunks per thread) steps a
+    falling, packing bed exactly as numba's thread pool does, rebuilds and walls included."""
+    from sim_node.dem import standard_bed, team
+
+    monkeypatch.setattr(team, "usable", lambda n: True)  # the team even on a 1-core machine
+    x, r, p = standard_bed(1500, layers=8, seed=3)
+    pool = DemSystem(x, r, p, threads=2, chunks=7)   # 7 chunks: threads own 4 and 3
+    pool.persistent_threads = False
+    crew = DemSystem(x, r, p, threads=2, chunks=7)
+    calls = []
+    real_shared = team.shared
+    monkeypatch.setattr(team, "shared", lambda n: calls.append(n) or real_shared(n))
+    for _ in range(3):
+        pool.run(700)
+        crew.run(700)
+    assert calls and set(calls) == {2}, "the team path was not taken"
+    assert crew.rebuilds > 2 and np.linalg.norm(crew.v, axis=1).max() > 0.05
+    for name in ("x", "v", "w", "hist", "whist", "wall_force_sum"):
+        np.testing.assert_array_equal(getattr(crew, name), getattr(pool, name), err_msg=name)

@@ -1,0 +1,232 @@
+"""A team of persistent threads for the DEM step loop.
+
+Numba's ``prange`` hands every parallel loop to its thread pool afresh: two launches per step
+(pair forces, then integration), and the chunks land on whichever thread is free, so a chunk's
+particles move between the cores' caches from one phase to the next. Here ``nthreads`` threads
+(the caller's and ``nthreads - 1`` Python threads, all running nogil machine code) stay inside
+one call for many steps. They meet at a spin barrier between the phases, and thread ``t`` always
+works on the same chunks, so its particles stay in its core's cache.
+
+The arithmetic per chunk is the same as the ``prange`` path's (:func:`.kernels._pair_chunk` and
+:func:`.kernels._integrate_chunk`), and so are the results, bit for bit.
+
+Spin barriers need every thread on its own core: :func:`usable` says when that holds.
+Systems with bodies (the robot, the impact ball) take the ``prange`` path of
+:func:`.kernels.advance`.
+"""
+from __future__ import annotations
+
+import os
+import threading
+import warnings
+
+import numpy as np
+from llvmlite import ir
+from numba import njit, types
+from numba.core import cgutils
+from numba.core.errors import NumbaPerformanceWarning
+from numba.extending import intrinsic
+
+from . import kernels as K
+
+# advance() has no prange; it is compiled with parallel=True all the same because numba's
+# parallel pipeline makes the inlined chunk loops 1.6x faster (measured: 2.0 vs 3.3 ms for the
+# pair forces of the standard bed on one thread), and numba warns about the missing prange.
+warnings.filterwarnings("ignore", category=NumbaPerformanceWarning,
+                        message=r"(?s).*'parallel=True' was specified but no transformation")
+
+#: ``sync`` slots, one cache line (8 int64) apart so that spinning on one slot does not
+#: slow the writers of another.
+_COUNT, _SENSE = 0, 8
+SYNC_SIZE = 16
+
+
+def _item_pointer(context, builder, arr_type, arr, idx):
+    ary = context.make_array(arr_type)(context, builder, arr)
+    return cgutils.get_item_pointer(context, builder, arr_type, ary, [idx])
+
+
+@intrinsic
+def _atomic_add(typingctx, arr, idx, val):
+    """``arr[idx] += val`` as one atomic (sequentially consistent) operation; returns the old value."""
+    if not (isinstance(arr, types.Array) and arr.dtype == types.int64):
+        return None
+
+    def codegen(context, builder, sig, args):
+        ptr = _item_pointer(context, builder, sig.args[0], args[0], args[1])
+        return builder.atomic_rmw("add", ptr, args[2], "seq_cst")
+
+    return types.int64(arr, types.intp, types.int64), codegen
+
+
+@intrinsic
+def _atomic_load(typingctx, arr, idx):
+    """``arr[idx]`` read with acquire ordering (the compiler may not hoist it out of a loop)."""
+    if not (isinstance(arr, types.Array) and arr.dtype == types.int64):
+        return None
+
+    def codegen(context, builder, sig, args):
+        ptr = _item_pointer(context, builder, sig.args[0], args[0], args[1])
+        return builder.load_atomic(ptr, "acquire", 8)
+
+    return types.int64(arr, types.intp), codegen
+
+
+@intrinsic
+def _atomic_store(typingctx, arr, idx, val):
+    """``arr[idx] = val`` with release ordering (everything written before it is seen first)."""
+    if not (isinstance(arr, types.Array) and arr.dtype == types.int64):
+        return None
+
+    def codegen(context, builder, sig, args):
+        ptr = _item_pointer(context, builder, sig.args[0], args[0], args[1])
+        builder.store_atomic(args[2], ptr, "release", 8)
+        return context.get_dummy_value()
+
+    return types.void(arr, types.intp, types.int64), codegen
+
+
+@intrinsic
+def _cpu_relax(typingctx):
+    """The x86 ``pause`` hint inside a spin loop (kinder to the sibling hyperthread)."""
+
+    def codegen(context, builder, sig, args):
+        fn = cgutils.get_or_insert_function(builder.module, ir.FunctionType(ir.VoidType(), []),
+                                            "llvm.x86.sse2.pause")
+        builder.call(fn, [])
+        return context.get_dummy_value()
+
+    return types.void(), codegen
+
+
+@njit(nogil=True, cache=True)
+def barrier(sync, nthreads, sense):
+    """Wait until all ``nthreads`` threads arrived (sense-reversing spin barrier).
+
+    Each thread passes its own ``sense`` (0 at the start) and keeps the returned one.
+    """
+    sense = 1 - sense
+    if _atomic_add(sync, _COUNT, 1) == nthreads - 1:
+        _atomic_store(sync, _COUNT, 0)
+        _atomic_store(sync, _SENSE, sense)
+    else:
+        while _atomic_load(sync, _SENSE) != sense:
+            _cpu_relax()
+    return sense
+
+
+@njit(nogil=True, cache=True, fastmath=True, error_model="numpy", parallel=True)
+def advance(tid, nthreads, nsteps, sync, x, v, w, rad, inv_m, inv_i, x_ref, pi, pj, hist, f, t,
+            hf, ht, cb, eb, hoff, scratch_in, scratch_out, whist, wall_lo, wall_hi, wall_on,
+            wall_force, wall_force_sum, g, k, gn, kt, gt, mu_pp, mu_pw, dt, skin, max_disp2):
+    """Thread ``tid``'s part of up to ``nsteps`` steps without bodies; every thread of the team
+    calls it with the same arguments. Returns (steps_done, reason) as
+    :func:`.kernels.advance` (reason 0 = all done, 1 = rebuild the neighbour list).
+
+    Chunk c belongs to thread ``c * nthreads // nchunks``, in both phases.
+    """
+    nchunks = cb.shape[0] - 1
+    c0 = (tid * nchunks + nthreads - 1) // nthreads
+    c1 = ((tid + 1) * nchunks + nthreads - 1) // nthreads
+    half_skin2 = 0.25 * skin * skin
+    sense = 0
+    for step in range(nsteps):
+        for c in range(c0, c1):
+            K._pair_chunk(c, x, v, w, rad, pi, pj, hist, f, t, hf, ht, cb, eb, hoff, k, gn, kt,
+                          gt, mu_pp, dt, scratch_in, scratch_out)
+        sense = barrier(sync, nthreads, sense)  # every force and halo is in
+        for c in range(c0, c1):
+            K._integrate_chunk(c, x, v, w, rad, inv_m, inv_i, x_ref, f, t, hf, ht, cb, hoff,
+                               whist, wall_lo, wall_hi, wall_on, wall_force, g, k, gn, kt, gt,
+                               mu_pw, dt, skin, max_disp2)
+        sense = barrier(sync, nthreads, sense)  # every particle has moved
+        # wall_force and max_disp2 stay put until every thread has passed the next barrier
+        if tid == 0:
+            for wl in range(6):
+                s = 0.0
+                for c in range(nchunks):
+                    s += wall_force[c, wl]
+                wall_force_sum[wl] += s
+        dmax = 0.0
+        for c in range(nchunks):
+            if max_disp2[c] > dmax:
+                dmax = max_disp2[c]
+        if dmax > half_skin2:  # the same decision on every thread: they all read the same values
+            return step + 1, 1
+    return nsteps, 0
+
+
+def usable(nthreads: int) -> bool:
+    """Whether a team of ``nthreads`` spinning threads gets a core each (else they would spin
+    through each other's time slices)."""
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        cores = os.cpu_count() or 1
+    return 1 <= nthreads <= cores
+
+
+class Team:
+    """``nthreads - 1`` helper threads that join the caller in :func:`advance` calls.
+
+    One team serves one caller at a time (a lock); get the process's team with :func:`shared`.
+    """
+
+    def __init__(self, nthreads: int):
+        self.nthreads = int(nthreads)
+        self.pid = os.getpid()
+        self.sync = np.zeros(SYNC_SIZE, np.int64)
+        self._lock = threading.Lock()
+        self._go = [threading.Event() for _ in range(self.nthreads - 1)]
+        self._done = [threading.Event() for _ in range(self.nthreads - 1)]
+        self._errors: list[BaseException] = []
+        self._args: tuple = ()
+        self._threads = [threading.Thread(target=self._serve, args=(i + 1,), daemon=True,
+                                          name=f"dem-team-{i + 1}")
+                         for i in range(self.nthreads - 1)]
+        for th in self._threads:
+            th.start()
+
+    def _serve(self, tid: int) -> None:
+        go, done = self._go[tid - 1], self._done[tid - 1]
+        while True:
+            go.wait()
+            go.clear()
+            try:
+                advance(tid, self.nthreads, *self._args)
+            except BaseException as exc:  # handed to the caller; the thread stays
+                self._errors.append(exc)
+            done.set()
+
+    def advance(self, nsteps: int, *args) -> tuple[int, int]:
+        """Run :func:`advance` (arguments after ``tid, nthreads, nsteps, sync``) on every thread
+        of the team; returns its (steps_done, reason)."""
+        with self._lock:
+            self.sync[:] = 0
+            self._errors.clear()
+            self._args = (nsteps, self.sync) + args
+            for go in self._go:
+                go.set()
+            try:
+                result = advance(0, self.nthreads, *self._args)
+            finally:
+                for done in self._done:
+                    done.wait()
+                    done.clear()
+            if self._errors:
+                raise self._errors[0]
+            return result
+
+
+_teams: dict[int, Team] = {}
+_teams_lock = threading.Lock()
+
+
+def shared(nthreads: int) -> Team:
+    """This process's team of ``nthreads`` threads (made on first use; a forked child gets its
+    own, since the parent's helper threads do not exist in it)."""
+    with _teams_lock:
+        team = _teams.get(nthreads)
+        if team is None or team.pid != os.getpid():
+            team = _teams[nthreads] = Team(nthreads)
+        return team
