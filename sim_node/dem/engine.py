@@ -35,8 +35,8 @@ BED_FORMAT = "sandswim-dem-2"
 _BED_FORMATS = ("sandswim-dem-1", BED_FORMAT)
 #: Below this many particles the default is one thread.
 SERIAL_BELOW = 4000
-#: Force-loop chunks per thread (handed out dynamically: a thread that shares its core with
-#: another process takes fewer of them, instead of holding the whole step back).
+#: Force-loop chunks per thread. The thread team (team.py) gives each thread a fixed share;
+#: numba's pool (``persistent_threads = False``) hands them out dynamically.
 CHUNKS_PER_THREAD = 2
 
 
@@ -120,8 +120,8 @@ class DemSystem:
         #: force-loop chunks (at most; fewer for tiny systems): ``chunks`` or CHUNKS_PER_THREAD
         #: per thread (one for a single thread)
         self.nchunks = int(chunks or (1 if self.threads == 1 else CHUNKS_PER_THREAD * self.threads))
-        #: without bodies, step with a persistent thread team (team.py) rather than numba's
-        #: thread pool; both give the same numbers, the team is faster (False: compare them)
+        #: step with a persistent thread team (team.py) rather than numba's thread pool; both
+        #: give the same numbers, the team is faster (False: compare them)
         self.persistent_threads = True
         self.x = x.copy()
         self.v = np.zeros((n, 3)) if velocities is None else np.ascontiguousarray(velocities, float).copy()
@@ -334,17 +334,8 @@ class DemSystem:
 
     def _advance(self, chunk: int, tr: np.ndarray):
         p = self.params
-        if (self.persistent_threads and self.bshape.shape[0] == 0
-                and team.usable(self.threads)):
-            # no bodies: a persistent thread team, no thread-pool launch per phase (team.py)
-            return team.shared(self.threads).advance(
-                chunk, self.x, self.v, self.w, self.rad, self.inv_m, self.inv_i, self.x_ref,
-                self.pi, self.pj, self.hist, self.f, self.t, self.hf, self.ht, self.cb, self.eb,
-                self.hoff, self.scratch_in, self.scratch_out, self.whist, self.wall_lo,
-                self.wall_hi, self.wall_on, self.wall_force, self.wall_force_sum, p.gravity, p.k,
-                p.G_n, p.kt, p.G_t, p.mu_pp, p.mu_pw, p.dt, p.skin, self.max_disp2)
-        return K.advance(
-            chunk, self.x, self.v, self.w, self.rad, self.inv_m, self.inv_i, self.x_ref,
+        args = (
+            self.x, self.v, self.w, self.rad, self.inv_m, self.inv_i, self.x_ref,
             self.pi, self.pj, self.hist, self.f, self.t, self.hf, self.ht, self.cb,
             self.eb, self.hoff, self.scratch_in, self.scratch_out, self.whist,
             self.wall_lo, self.wall_hi, self.wall_on, self.wall_force, self.wall_force_sum,
@@ -353,6 +344,11 @@ class DemSystem:
             self.cand, self.cand_body, self.ncand, self.cand_f, self.bhist,
             self.bforce_chunks, self.bforce, self.bforce_sum, tr, p.gravity, p.k, p.G_n, p.kt,
             p.G_t, p.mu_pp, p.mu_pb, p.mu_pw, p.dt, p.skin, self.max_disp2)
+        if (self.persistent_threads and team.usable(self.threads)
+                and self.bforce_chunks.shape[0] == self.threads):
+            # a persistent thread team: no thread-pool launch per phase (team.py)
+            return team.shared(self.threads).advance(chunk, *args)
+        return K.advance(chunk, *args)
 
     # ------------------------------------------------------------------ diagnostics
     @property

@@ -550,6 +550,81 @@ def _body_closest(shape, half, rot, cen, px, py, pz):
     return _to_world(rot, cen, qx, qy, qz, mx, my, mz, d)
 
 
+@njit(cache=True, fastmath=True, inline="always")
+def _body_chunk(c, nchunks, x, v, w, rad, cand_f, bshape, bhalf, brot, bcen, bvel, bomega,
+                cand, cand_body, ncand, bhist, bforce_chunks, k, gn, kt, gt, mu, dt):
+    """Chunk ``c`` of ``nchunks`` of :func:`body_forces` (shared by the thread team)."""
+    for b in range(bshape.shape[0]):
+        for q in range(6):
+            bforce_chunks[c, b, q] = 0.0
+    m = ncand
+    lo = c * m // nchunks
+    hi = (c + 1) * m // nchunks
+    for a in range(lo, hi):
+        i = cand[a]
+        b = cand_body[a]
+        ri = rad[i]
+        qx, qy, qz, nx, ny, nz, d = _body_closest(
+            bshape[b], bhalf[b], brot[b], bcen[b], x[i, 0], x[i, 1], x[i, 2])
+        delta = ri - d
+        if delta <= 0.0:
+            for q in range(6):
+                cand_f[a, q] = 0.0
+            if bhist[i, b, 0] != 0.0 or bhist[i, b, 1] != 0.0 or bhist[i, b, 2] != 0.0:
+                bhist[i, b, 0] = 0.0
+                bhist[i, b, 1] = 0.0
+                bhist[i, b, 2] = 0.0
+            continue
+        # body surface velocity at the contact point
+        arx = qx - bcen[b, 0]
+        ary = qy - bcen[b, 1]
+        arz = qz - bcen[b, 2]
+        ubx = bvel[b, 0] + bomega[b, 1] * arz - bomega[b, 2] * ary
+        uby = bvel[b, 1] + bomega[b, 2] * arx - bomega[b, 0] * arz
+        ubz = bvel[b, 2] + bomega[b, 0] * ary - bomega[b, 1] * arx
+        vrx = v[i, 0] - ubx
+        vry = v[i, 1] - uby
+        vrz = v[i, 2] - ubz
+        vn = vrx * nx + vry * ny + vrz * nz
+        sd = math.sqrt(delta)
+        fn = sd * (k * delta - gn * vn)
+        if fn < 0.0:
+            fn = 0.0
+        # contact point q on the body surface: lever arm of the particle = d = r_i - delta
+        ai = ri - delta
+        wsx = ai * w[i, 0]
+        wsy = ai * w[i, 1]
+        wsz = ai * w[i, 2]
+        vtx = vrx - (wsy * nz - wsz * ny) - vn * nx
+        vty = vry - (wsz * nx - wsx * nz) - vn * ny
+        vtz = vrz - (wsx * ny - wsy * nx) - vn * nz
+        ftx, fty, ftz, hx, hy, hz = _tangential(
+            bhist[i, b, 0], bhist[i, b, 1], bhist[i, b, 2], vtx, vty, vtz,
+            nx, ny, nz, sd, fn, kt, gt, mu, dt)
+        bhist[i, b, 0] = hx
+        bhist[i, b, 1] = hy
+        bhist[i, b, 2] = hz
+        fx = fn * nx + ftx
+        fy = fn * ny + fty
+        fz = fn * nz + ftz
+        cx = ny * ftz - nz * fty
+        cy = nz * ftx - nx * ftz
+        cz = nx * fty - ny * ftx
+        cand_f[a, 0] = fx
+        cand_f[a, 1] = fy
+        cand_f[a, 2] = fz
+        cand_f[a, 3] = -ai * cx
+        cand_f[a, 4] = -ai * cy
+        cand_f[a, 5] = -ai * cz
+        # reaction on the body at the contact point q
+        bforce_chunks[c, b, 0] -= fx
+        bforce_chunks[c, b, 1] -= fy
+        bforce_chunks[c, b, 2] -= fz
+        bforce_chunks[c, b, 3] -= ary * fz - arz * fy
+        bforce_chunks[c, b, 4] -= arz * fx - arx * fz
+        bforce_chunks[c, b, 5] -= arx * fy - ary * fx
+
+
 @njit(cache=True, fastmath=True, parallel=True)
 def body_forces(x, v, w, rad, cand_f, bshape, bhalf, brot, bcen, bvel, bomega,
                 cand, cand_body, ncand, bhist, bforce_chunks, k, gn, kt, gt, mu, dt, nchunks):
@@ -562,78 +637,9 @@ def body_forces(x, v, w, rad, cand_f, bshape, bhalf, brot, bcen, bvel, bomega,
     particles), the reactions into ``bforce_chunks[c, b]`` (same layout, on body b, torque about
     its centre) of chunk c.
     """
-    nbody = bshape.shape[0]
-    m = ncand
-    for c in range(nchunks):
-        for b in range(nbody):
-            for q in range(6):
-                bforce_chunks[c, b, q] = 0.0
     for c in prange(nchunks):
-        lo = c * m // nchunks
-        hi = (c + 1) * m // nchunks
-        for a in range(lo, hi):
-            i = cand[a]
-            b = cand_body[a]
-            ri = rad[i]
-            qx, qy, qz, nx, ny, nz, d = _body_closest(
-                bshape[b], bhalf[b], brot[b], bcen[b], x[i, 0], x[i, 1], x[i, 2])
-            delta = ri - d
-            if delta <= 0.0:
-                for q in range(6):
-                    cand_f[a, q] = 0.0
-                if bhist[i, b, 0] != 0.0 or bhist[i, b, 1] != 0.0 or bhist[i, b, 2] != 0.0:
-                    bhist[i, b, 0] = 0.0
-                    bhist[i, b, 1] = 0.0
-                    bhist[i, b, 2] = 0.0
-                continue
-            # body surface velocity at the contact point
-            arx = qx - bcen[b, 0]
-            ary = qy - bcen[b, 1]
-            arz = qz - bcen[b, 2]
-            ubx = bvel[b, 0] + bomega[b, 1] * arz - bomega[b, 2] * ary
-            uby = bvel[b, 1] + bomega[b, 2] * arx - bomega[b, 0] * arz
-            ubz = bvel[b, 2] + bomega[b, 0] * ary - bomega[b, 1] * arx
-            vrx = v[i, 0] - ubx
-            vry = v[i, 1] - uby
-            vrz = v[i, 2] - ubz
-            vn = vrx * nx + vry * ny + vrz * nz
-            sd = math.sqrt(delta)
-            fn = sd * (k * delta - gn * vn)
-            if fn < 0.0:
-                fn = 0.0
-            # contact point q on the body surface: lever arm of the particle = d = r_i - delta
-            ai = ri - delta
-            wsx = ai * w[i, 0]
-            wsy = ai * w[i, 1]
-            wsz = ai * w[i, 2]
-            vtx = vrx - (wsy * nz - wsz * ny) - vn * nx
-            vty = vry - (wsz * nx - wsx * nz) - vn * ny
-            vtz = vrz - (wsx * ny - wsy * nx) - vn * nz
-            ftx, fty, ftz, hx, hy, hz = _tangential(
-                bhist[i, b, 0], bhist[i, b, 1], bhist[i, b, 2], vtx, vty, vtz,
-                nx, ny, nz, sd, fn, kt, gt, mu, dt)
-            bhist[i, b, 0] = hx
-            bhist[i, b, 1] = hy
-            bhist[i, b, 2] = hz
-            fx = fn * nx + ftx
-            fy = fn * ny + fty
-            fz = fn * nz + ftz
-            cx = ny * ftz - nz * fty
-            cy = nz * ftx - nx * ftz
-            cz = nx * fty - ny * ftx
-            cand_f[a, 0] = fx
-            cand_f[a, 1] = fy
-            cand_f[a, 2] = fz
-            cand_f[a, 3] = -ai * cx
-            cand_f[a, 4] = -ai * cy
-            cand_f[a, 5] = -ai * cz
-            # reaction on the body at the contact point q
-            bforce_chunks[c, b, 0] -= fx
-            bforce_chunks[c, b, 1] -= fy
-            bforce_chunks[c, b, 2] -= fz
-            bforce_chunks[c, b, 3] -= ary * fz - arz * fy
-            bforce_chunks[c, b, 4] -= arz * fx - arx * fz
-            bforce_chunks[c, b, 5] -= arx * fy - ary * fx
+        _body_chunk(c, nchunks, x, v, w, rad, cand_f, bshape, bhalf, brot, bcen, bvel, bomega,
+                    cand, cand_body, ncand, bhist, bforce_chunks, k, gn, kt, gt, mu, dt)
 
 
 @njit(cache=True)
@@ -842,6 +848,35 @@ def _rotate_body(rot, wx, wy, wz, dt):
         rot[2, col] = r20 * a + r21 * b + r22 * cc
 
 
+@njit(cache=True, fastmath=True, inline="always")
+def move_bodies(step, bforce_chunks, bforce, bforce_sum, btrace, bfree, bmass, bvel, bcen, brot,
+                bomega, breach, bdisp, g, dt):
+    """Sum the chunks' body forces (into ``bforce``, ``bforce_sum`` and ``btrace[step]`` if
+    that long) and move the bodies one step: free bodies under force and gravity, the others
+    at their set velocities; ``bdisp`` grows by how far each body's surface may have moved."""
+    nbc = bforce_chunks.shape[0]
+    for b in range(bforce.shape[0]):
+        for q in range(6):
+            s = 0.0
+            for c in range(nbc):
+                s += bforce_chunks[c, b, q]
+            bforce[b, q] = s
+            bforce_sum[b, q] += s
+            if step < btrace.shape[0]:
+                btrace[step, b, q] = s
+        if bfree[b]:
+            # free body (impact ball): translation under contact force and gravity
+            bvel[b, 0] += bforce[b, 0] / bmass[b] * dt
+            bvel[b, 1] += bforce[b, 1] / bmass[b] * dt
+            bvel[b, 2] += (bforce[b, 2] / bmass[b] - g) * dt
+        for ax in range(3):
+            bcen[b, ax] += bvel[b, ax] * dt
+        _rotate_body(brot[b], bomega[b, 0], bomega[b, 1], bomega[b, 2], dt)
+        sp = math.sqrt(bvel[b, 0] ** 2 + bvel[b, 1] ** 2 + bvel[b, 2] ** 2)
+        om = math.sqrt(bomega[b, 0] ** 2 + bomega[b, 1] ** 2 + bomega[b, 2] ** 2)
+        bdisp[b] += (sp + om * breach[b]) * dt
+
+
 @njit(cache=True, fastmath=True)
 def advance(nsteps, x, v, w, rad, inv_m, inv_i, x_ref, pi, pj, hist, f, t, hf, ht, cb, eb, hoff,
             scratch_in, scratch_out, whist, wall_lo, wall_hi, wall_on, wall_force, wall_force_sum,
@@ -868,26 +903,8 @@ def advance(nsteps, x, v, w, rad, inv_m, inv_i, x_ref, pi, pj, hist, f, t, hf, h
                         cand, cand_body, ncand, bhist, bforce_chunks, k, gn, kt, gt, mu_pb, dt,
                         nbc)
             add_body_forces(f, t, cand, cand_f, ncand)
-            for b in range(nbody):
-                for q in range(6):
-                    s = 0.0
-                    for c in range(nbc):
-                        s += bforce_chunks[c, b, q]
-                    bforce[b, q] = s
-                    bforce_sum[b, q] += s
-                    if step < btrace.shape[0]:
-                        btrace[step, b, q] = s
-                if bfree[b]:
-                    # free body (impact ball): translation under contact force and gravity
-                    bvel[b, 0] += bforce[b, 0] / bmass[b] * dt
-                    bvel[b, 1] += bforce[b, 1] / bmass[b] * dt
-                    bvel[b, 2] += (bforce[b, 2] / bmass[b] - g) * dt
-                for ax in range(3):
-                    bcen[b, ax] += bvel[b, ax] * dt
-                _rotate_body(brot[b], bomega[b, 0], bomega[b, 1], bomega[b, 2], dt)
-                sp = math.sqrt(bvel[b, 0] ** 2 + bvel[b, 1] ** 2 + bvel[b, 2] ** 2)
-                om = math.sqrt(bomega[b, 0] ** 2 + bomega[b, 1] ** 2 + bomega[b, 2] ** 2)
-                bdisp[b] += (sp + om * breach[b]) * dt
+            move_bodies(step, bforce_chunks, bforce, bforce_sum, btrace, bfree, bmass, bvel, bcen,
+                        brot, bomega, breach, bdisp, g, dt)
         integrate(x, v, w, rad, inv_m, inv_i, x_ref, f, t, hf, ht, cb, hoff, whist, wall_lo,
                   wall_hi, wall_on, wall_force, g, k, gn, kt, gt, mu_pw, dt, skin, max_disp2)
         for wl in range(6):

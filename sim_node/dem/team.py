@@ -11,8 +11,6 @@ The arithmetic per chunk is the same as the ``prange`` path's (:func:`.kernels._
 :func:`.kernels._integrate_chunk`), and so are the results, bit for bit.
 
 Spin barriers need every thread on its own core: :func:`usable` says when that holds.
-Systems with bodies (the robot, the impact ball) take the ``prange`` path of
-:func:`.kernels.advance`.
 """
 from __future__ import annotations
 
@@ -118,14 +116,20 @@ def barrier(sync, nthreads, sense):
 @njit(nogil=True, cache=True, fastmath=True, error_model="numpy", parallel=True)
 def advance(tid, nthreads, nsteps, sync, x, v, w, rad, inv_m, inv_i, x_ref, pi, pj, hist, f, t,
             hf, ht, cb, eb, hoff, scratch_in, scratch_out, whist, wall_lo, wall_hi, wall_on,
-            wall_force, wall_force_sum, g, k, gn, kt, gt, mu_pp, mu_pw, dt, skin, max_disp2):
-    """Thread ``tid``'s part of up to ``nsteps`` steps without bodies; every thread of the team
-    calls it with the same arguments. Returns (steps_done, reason) as
-    :func:`.kernels.advance` (reason 0 = all done, 1 = rebuild the neighbour list).
+            wall_force, wall_force_sum, bshape, bhalf, brot, bcen, bvel, bomega, bfree, bmass,
+            breach, bdisp, cand, cand_body, ncand, cand_f, bhist, bforce_chunks, bforce,
+            bforce_sum, btrace, g, k, gn, kt, gt, mu_pp, mu_pb, mu_pw, dt, skin, max_disp2):
+    """Thread ``tid``'s part of up to ``nsteps`` steps; every thread of the team calls it with
+    the same arguments, which are those of :func:`.kernels.advance`, and so are the result
+    (steps_done, reason) and the numbers.
 
-    Chunk c belongs to thread ``c * nthreads // nchunks``, in both phases.
+    Chunk c of the particles belongs to thread ``c * nthreads // nchunks`` in both phases;
+    thread t also takes body-contact chunk t (``bforce_chunks`` has ``nthreads`` rows), which
+    only reads what the pair phase leaves alone. Thread 0 adds the body contacts to the
+    particles and moves the bodies between the two phases.
     """
     nchunks = cb.shape[0] - 1
+    nbody = bshape.shape[0]
     c0 = (tid * nchunks + nthreads - 1) // nthreads
     c1 = ((tid + 1) * nchunks + nthreads - 1) // nthreads
     half_skin2 = 0.25 * skin * skin
@@ -134,13 +138,24 @@ def advance(tid, nthreads, nsteps, sync, x, v, w, rad, inv_m, inv_i, x_ref, pi, 
         for c in range(c0, c1):
             K._pair_chunk(c, x, v, w, rad, pi, pj, hist, f, t, hf, ht, cb, eb, hoff, k, gn, kt,
                           gt, mu_pp, dt, scratch_in, scratch_out)
+        if nbody > 0:
+            K._body_chunk(tid, nthreads, x, v, w, rad, cand_f, bshape, bhalf, brot, bcen, bvel,
+                          bomega, cand, cand_body, ncand, bhist, bforce_chunks, k, gn, kt, gt,
+                          mu_pb, dt)
         sense = barrier(sync, nthreads, sense)  # every force and halo is in
+        if nbody > 0:
+            if tid == 0:
+                K.add_body_forces(f, t, cand, cand_f, ncand)
+                K.move_bodies(step, bforce_chunks, bforce, bforce_sum, btrace, bfree, bmass,
+                              bvel, bcen, brot, bomega, breach, bdisp, g, dt)
+            sense = barrier(sync, nthreads, sense)
         for c in range(c0, c1):
             K._integrate_chunk(c, x, v, w, rad, inv_m, inv_i, x_ref, f, t, hf, ht, cb, hoff,
                                whist, wall_lo, wall_hi, wall_on, wall_force, g, k, gn, kt, gt,
                                mu_pw, dt, skin, max_disp2)
         sense = barrier(sync, nthreads, sense)  # every particle has moved
-        # wall_force and max_disp2 stay put until every thread has passed the next barrier
+        # wall_force, max_disp2 and bdisp stay put until every thread has passed the next
+        # barrier, and every thread reads the same values: they all stop at the same step
         if tid == 0:
             for wl in range(6):
                 s = 0.0
@@ -151,8 +166,11 @@ def advance(tid, nthreads, nsteps, sync, x, v, w, rad, inv_m, inv_i, x_ref, pi, 
         for c in range(nchunks):
             if max_disp2[c] > dmax:
                 dmax = max_disp2[c]
-        if dmax > half_skin2:  # the same decision on every thread: they all read the same values
+        if dmax > half_skin2:
             return step + 1, 1
+        for b in range(nbody):
+            if bdisp[b] > skin:
+                return step + 1, 2
     return nsteps, 0
 
 

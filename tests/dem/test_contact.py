@@ -175,23 +175,39 @@ def test_chunked_force_loop_matches_the_serial_one():
     np.testing.assert_allclose(chunked.wall_force_sum, serial.wall_force_sum, rtol=1e-9)
 
 
-def test_thread_team_matches_the_thread_pool(monkeypatch):
+@pytest.mark.parametrize("with_body", [False, True], ids=["bed", "bed+body"])
+def test_thread_team_matches_the_thread_pool(monkeypatch, with_body):
     """The persistent thread team (team.py: spin barriers, fixed chunks per thread) steps a
-    falling, packing bed exactly as numba's thread pool does, rebuilds and walls included."""
-    from sim_node.dem import standard_bed, team
+    falling, packing bed exactly as numba's thread pool does (rebuilds and walls included),
+    and so with a small sphere ploughing through it (body contacts, body-list rebuilds, force trace)."""
+    from sim_node.dem import Body, standard_bed, team
 
     monkeypatch.setattr(team, "usable", lambda n: True)  # the team even on a 1-core machine
     x, r, p = standard_bed(1500, layers=8, seed=3)
-    pool = DemSystem(x, r, p, threads=2, chunks=7)   # 7 chunks: threads own 4 and 3
+    lo, hi = x.min(axis=0), x.max(axis=0)
+
+    def bodies():
+        if not with_body:
+            return None
+        gap = lo + 0.0064 * np.array([2.5, 2.5, 1.5])  # a hole of the starting lattice
+        return [Body("sphere", 0.002, gap, velocity=(0.4, 0.1, 0.0), name="probe")]
+
+    pool = DemSystem(x, r, p, threads=2, chunks=7, bodies=bodies())  # threads own 4 and 3 chunks
     pool.persistent_threads = False
-    crew = DemSystem(x, r, p, threads=2, chunks=7)
+    crew = DemSystem(x, r, p, threads=2, chunks=7, bodies=bodies())
     calls = []
     real_shared = team.shared
     monkeypatch.setattr(team, "shared", lambda n: calls.append(n) or real_shared(n))
-    for _ in range(3):
-        pool.run(700)
-        crew.run(700)
+    traces = []
+    for system in (pool, crew):
+        trace = np.zeros((2100, 1, 6))
+        for part in range(3):
+            system.run(700, trace=trace[700 * part:] if with_body else None)
+        traces.append(trace)
     assert calls and set(calls) == {2}, "the team path was not taken"
     assert crew.rebuilds > 2 and np.linalg.norm(crew.v, axis=1).max() > 0.05
-    for name in ("x", "v", "w", "hist", "whist", "wall_force_sum"):
+    if with_body:
+        assert np.abs(traces[1][:, 0, :3]).max() > 0.01  # the probe really pushed particles
+    for name in ("x", "v", "w", "hist", "whist", "wall_force_sum", "bhist", "bforce_sum", "bcen"):
         np.testing.assert_array_equal(getattr(crew, name), getattr(pool, name), err_msg=name)
+    np.testing.assert_array_equal(traces[1], traces[0])
