@@ -97,19 +97,44 @@ def _cpu_relax(typingctx):
     return types.void(), codegen
 
 
+@intrinsic
+def _sched_yield(typingctx):
+    """libc ``sched_yield()``: give the core to another runnable thread."""
+
+    def codegen(context, builder, sig, args):
+        fn = cgutils.get_or_insert_function(builder.module, ir.FunctionType(ir.IntType(32), []),
+                                            "sched_yield")
+        builder.call(fn, [])
+        return context.get_dummy_value()
+
+    return types.void(), codegen
+
+
+#: ``pause`` rounds a thread spins at a barrier before it starts yielding its core (~0.1-0.3 ms:
+#: far longer than a step's imbalance, far shorter than a scheduler time slice).
+SPIN_ROUNDS = 4000
+
+
 @njit(nogil=True, cache=True)
 def barrier(sync, nthreads, sense):
     """Wait until all ``nthreads`` threads arrived (sense-reversing spin barrier).
 
-    Each thread passes its own ``sense`` (0 at the start) and keeps the returned one.
+    Each thread passes its own ``sense`` (0 at the start) and keeps the returned one. A thread
+    that has waited ``SPIN_ROUNDS`` spins yields its core on every further check, so that a team
+    on an oversubscribed host lets the late thread run instead of spinning against it.
     """
     sense = 1 - sense
     if _atomic_add(sync, _COUNT, 1) == nthreads - 1:
         _atomic_store(sync, _COUNT, 0)
         _atomic_store(sync, _SENSE, sense)
     else:
+        spins = 0
         while _atomic_load(sync, _SENSE) != sense:
-            _cpu_relax()
+            if spins < SPIN_ROUNDS:
+                _cpu_relax()
+                spins += 1
+            else:
+                _sched_yield()
     return sense
 
 
