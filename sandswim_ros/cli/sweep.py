@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 from pathlib import Path
 
 from ._common import add_config_arg, config_from_args, float_list
@@ -69,6 +70,8 @@ def run_one(cfg_yaml: str, param: str, value: float, physics: str, cycles: int) 
     """One sweep point (runs on a dask worker): the run's metrics as a dict."""
     import time
 
+    import numba
+
     from sandswim_core.config import parse_yaml
     from sim_node.runs import run_wave
 
@@ -79,7 +82,8 @@ def run_one(cfg_yaml: str, param: str, value: float, physics: str, cycles: int) 
     return {"param": param, "value": value, "physics": physics, "frequency": d["frequency"],
             "speed": d["speed"], "eta": d["eta"], "wavelength": d["wavelength"],
             "amplitude_ratio": d["amplitude_ratio"], "torque_peak": d["torque_peak"],
-            "wall_time_s": time.perf_counter() - t0}
+            "wall_time_s": time.perf_counter() - t0,
+            "numba_threads": numba.config.NUMBA_NUM_THREADS}
 
 
 def run(args) -> int:
@@ -99,8 +103,12 @@ def run(args) -> int:
         client = Client(args.scheduler)
         cluster = None
     else:
+        # the cores shared out: a DEM run's threads meet at barriers every step, and workers
+        # whose threads outnumber the cores would keep stalling each other
+        numba_threads = max(1, (os.cpu_count() or 1) // args.workers)
         cluster = LocalCluster(n_workers=args.workers, threads_per_worker=1, processes=True,
-                               dashboard_address=None)
+                               dashboard_address=None,
+                               env={"NUMBA_NUM_THREADS": str(numba_threads)})
         client = Client(cluster)
     try:
         futures = [client.submit(run_one, cfg.to_yaml(), args.param, v, args.physics, args.cycles,

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import csv
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -23,6 +24,8 @@ def test_sweep_frequency_on_local_cluster(tmp_path):
     assert 1.7 < speeds[1] / speeds[0] < 2.3
     assert all(0.2 < e < 0.8 for e in etas)
     assert (out / "sweep.png").stat().st_size > 10_000
+    # the cores are shared out between the workers (DEM threads wait for each other each step)
+    assert {int(row["numba_threads"]) for row in rows} == {max(1, (os.cpu_count() or 1) // 2)}
 
 
 def test_sweep_bad_value_is_one_line_error(tmp_path):
