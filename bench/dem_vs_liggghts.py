@@ -30,6 +30,7 @@ import re
 import resource
 import shlex
 import shutil
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -102,6 +103,25 @@ def liggghts_breakdown(log: str) -> dict:
     return out
 
 
+def _cpu_ticks() -> tuple[int, int] | None:
+    """(steal, total) jiffies of all CPUs from /proc/stat (None where there is none)."""
+    try:
+        with open("/proc/stat") as fh:
+            fields = [int(v) for v in fh.readline().split()[1:]]
+    except (OSError, ValueError):
+        return None
+    return (fields[7] if len(fields) > 7 else 0), sum(fields[:8])
+
+
+def _timed(run) -> dict:
+    """One code's run, with the share of CPU time the hypervisor stole meanwhile (%)."""
+    t0 = _cpu_ticks()
+    r = run()
+    t1 = _cpu_ticks()
+    r["steal_pct"] = (100.0 * (t1[0] - t0[0]) / max(t1[1] - t0[1], 1)) if t0 and t1 else None
+    return r
+
+
 def run_liggghts(procs: int, particles: int, settle: int, steps: int, workdir: Path,
                  bed: str | None = None, mpirun_args: str = "") -> dict:
     """Run LIGGGHTS on ``procs`` MPI ranks; returns its timing of the ``steps`` run.
@@ -165,6 +185,12 @@ def run_ours(particles: int, settle: int, steps: int, threads: int, bed: str | N
     return out
 
 
+def _liggghts_in_tmp(procs: int, args) -> dict:
+    with tempfile.TemporaryDirectory(prefix="liggghts-") as tmp:
+        return run_liggghts(procs, args.particles, args.settle_steps, args.steps, Path(tmp),
+                            args.bed, args.mpirun_args)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--particles", type=int, default=22599, help="spheres (default: the standard 22,599)")
@@ -182,52 +208,67 @@ def main(argv=None) -> int:
                     help="start both codes from this saved bed (sandswim bench dem --save) "
                          "instead of pouring the lattice")
     ap.add_argument("--skip-liggghts", action="store_true")
+    ap.add_argument("--rounds", type=int, default=1,
+                    help="repeat the whole comparison this many times, alternating which code "
+                         "runs first, and report the median ratio with its range (default 1)")
     ap.add_argument("--json", action="store_true", help="also print the results as JSON")
     args = ap.parse_args(argv)
-
-    results = []
 
     def report(r):
         print(f"  {r['code']}: {r['particle_steps_per_s']:.3g} particle-steps/s "
               f"(load before {r['load_before']:.2f})", file=sys.stderr, flush=True)
 
-    def ours():
-        for th in [int(t) for t in str(args.threads).split(",") if t]:
-            results.append(run_ours(args.particles, args.settle_steps, args.steps, th, args.bed))
-            report(results[-1])
-
-    if args.ours_first:
-        ours()
-    if not args.skip_liggghts:
-        if not shutil.which("liggghts"):
-            print("liggghts not found: apt-get update && apt-get install -y liggghts openmpi-bin",
-                  file=sys.stderr)
-            return 2
-        for procs in [int(r) for r in args.ranks.split(",") if r]:
-            with tempfile.TemporaryDirectory(prefix="liggghts-") as tmp:
-                results.append(run_liggghts(procs, args.particles, args.settle_steps, args.steps,
-                                            Path(tmp), args.bed, args.mpirun_args))
-                report(results[-1])
-    if not args.ours_first:
-        ours()
+    if not args.skip_liggghts and not shutil.which("liggghts"):
+        print("liggghts not found: apt-get update && apt-get install -y liggghts openmpi-bin",
+              file=sys.stderr)
+        return 2
+    results = []
+    for rnd in range(args.rounds):
+        # alternate the order: on a host whose speed drifts, neither code always gets the
+        # better minutes
+        ours_first = args.ours_first != (rnd % 2 == 1)
+        runs = []
+        ours = [lambda th=int(th): run_ours(args.particles, args.settle_steps, args.steps, th,
+                                            args.bed)
+                for th in str(args.threads).split(",") if th]
+        theirs = [] if args.skip_liggghts else [
+            lambda procs=int(procs): _liggghts_in_tmp(procs, args) for procs in args.ranks.split(",")
+            if procs]
+        for job in (ours + theirs if ours_first else theirs + ours):
+            r = _timed(job)
+            r["round"] = rnd + 1
+            report(r)
+            runs.append(r)
+        results += runs
 
     print(f"\n{'saved bed ' + args.bed if args.bed else 'standard bed'}, {results[-1]['particles']} spheres, settle {args.settle_steps} steps, "
           f"timed {args.steps} steps, load average now {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
-    print(f"{'code':36s} {'load':>5s} {'wall_s':>8s} {'particle-steps/s':>17s} {'CPU ns/p-step':>14s}")
+    print(f"{'round':>5s} {'code':36s} {'load':>5s} {'steal%':>6s} {'wall_s':>8s} "
+          f"{'particle-steps/s':>17s} {'CPU ns/p-step':>14s}")
     for r in results:
-        print(f"{r['code']:36s} {r['load_before']:5.2f} {r['wall_s']:8.2f} {r['particle_steps_per_s']:17.3g} "
-              f"{r['cpu_ns_per_particle_step']:14.0f}")
+        steal = "" if r["steal_pct"] is None else f"{r['steal_pct']:.1f}"
+        print(f"{r['round']:5d} {r['code']:36s} {r['load_before']:5.2f} {steal:>6s} {r['wall_s']:8.2f} "
+              f"{r['particle_steps_per_s']:17.3g} {r['cpu_ns_per_particle_step']:14.0f}")
     for r in results:
         if "breakdown_ms_per_step" in r:
             b = r["breakdown_ms_per_step"]
-            print(f"  {r['code']} timed run, ms/step: " + ", ".join(
+            print(f"  round {r['round']}, {r['code']} timed run, ms/step: " + ", ".join(
                 f"{k} {v:.2f}" for k, v in b.items() if k != "neighbor_builds")
                 + f"; neighbour builds {b['neighbor_builds']}")
-    lig2 = [r for r in results if r["code"].startswith("LIGGGHTS") and r["threads"] == 2]
-    for r in results:
-        if lig2 and r["code"].startswith("sandswim"):
-            ratio = r["particle_steps_per_s"] / lig2[0]["particle_steps_per_s"]
-            print(f"{r['code']} / LIGGGHTS 2 ranks = {ratio:.2f} (target >= 2)")
+    for th in sorted({r["threads"] for r in results if r["code"].startswith("sandswim")}):
+        ratios = []
+        for rnd in range(1, args.rounds + 1):
+            lig2 = [r for r in results if r["round"] == rnd and r["code"].startswith("LIGGGHTS")
+                    and r["threads"] == 2]
+            mine = [r for r in results if r["round"] == rnd and r["code"].startswith("sandswim")
+                    and r["threads"] == th]
+            if lig2 and mine:
+                ratios.append(mine[0]["particle_steps_per_s"] / lig2[0]["particle_steps_per_s"])
+        if ratios:
+            spread = (f" (median of {len(ratios)} rounds; min {min(ratios):.2f}, max {max(ratios):.2f})"
+                      if len(ratios) > 1 else "")
+            print(f"sandswim (numba), {th} thread(s) / LIGGGHTS 2 ranks = "
+                  f"{statistics.median(ratios):.2f}{spread} (target >= 2)")
     if args.json:
         print(json.dumps(results))
     return 0
