@@ -6,9 +6,9 @@ list in compressed rows: the partners ``j > i`` within ``r_i + r_j + skin`` of p
 entries ``e = nstart[i] .. nstart[i+1]-1`` with ``pi[e] = i``, ``pj[e] = j``; ``hist[e]`` is the
 tangential spring of that pair (the contact history).
 
-Race-free parallel force loop with dynamic load balancing: the particles are split into
-``nchunks`` contiguous chunks (several per thread, handed out to the threads as they come free,
-so a core shared with another process does not hold the whole step back); chunk ``c`` =
+Race-free parallel force loop: the particles are split into ``nchunks`` contiguous chunks
+(several per thread: fixed shares in the thread team of :mod:`.team`, handed out as threads come
+free on the ``prange`` path of :func:`advance`); chunk ``c`` =
 particles ``cb[c] .. cb[c+1]-1`` = list entries ``eb[c] .. eb[c+1]-1`` adds both sides of its
 pairs into the shared force arrays ``f``/``t`` for partners inside its own range and into its
 private *halo* ``hf``/``ht`` (rows ``hoff[c] .. hoff[c+1]-1`` for particles ``cb[c+1] ..``) for
@@ -262,35 +262,34 @@ def compress_list(nbr, nn):
 
 
 @njit(cache=True, fastmath=True, inline="always")
-def _wall_contact(i, wall, nx, ny, nz, delta, v, w, rad, whist, k, gn, kt, gt, mu, dt):
-    """Force and torque of one flat wall (normal n into the box) on particle i.
-
-    The contact point is on the wall plane: lever arm r_i - delta."""
-    ri = rad[i] - delta
+def _surface_contact(i, slot, hist, vrx, vry, vrz, nx, ny, nz, delta, w, rad, k, gn, kt, gt, mu,
+                     dt):
+    """Force and torque (N, N m) on particle i from a surface it overlaps by ``delta`` (m): a
+    wall or a body. ``n`` is the surface normal towards the particle, ``vr`` the particle's
+    velocity relative to the surface at the contact point (m/s), ``hist[i, slot]`` the contact's
+    tangential spring (updated). The contact point is on the surface: lever arm r_i - delta."""
+    arm = rad[i] - delta
     sd = math.sqrt(delta)
-    vrx = v[i, 0]
-    vry = v[i, 1]
-    vrz = v[i, 2]
     vn = vrx * nx + vry * ny + vrz * nz
     fn = sd * (k * delta - gn * vn)
     if fn < 0.0:
         fn = 0.0
-    wsx = ri * w[i, 0]
-    wsy = ri * w[i, 1]
-    wsz = ri * w[i, 2]
+    wsx = arm * w[i, 0]
+    wsy = arm * w[i, 1]
+    wsz = arm * w[i, 2]
     vtx = vrx - (wsy * nz - wsz * ny) - vn * nx
     vty = vry - (wsz * nx - wsx * nz) - vn * ny
     vtz = vrz - (wsx * ny - wsy * nx) - vn * nz
     ftx, fty, ftz, hx, hy, hz = _tangential(
-        whist[i, wall, 0], whist[i, wall, 1], whist[i, wall, 2], vtx, vty, vtz,
+        hist[i, slot, 0], hist[i, slot, 1], hist[i, slot, 2], vtx, vty, vtz,
         nx, ny, nz, sd, fn, kt, gt, mu, dt)
-    whist[i, wall, 0] = hx
-    whist[i, wall, 1] = hy
-    whist[i, wall, 2] = hz
+    hist[i, slot, 0] = hx
+    hist[i, slot, 1] = hy
+    hist[i, slot, 2] = hz
     cx = ny * ftz - nz * fty
     cy = nz * ftx - nx * ftz
     cz = nx * fty - ny * ftx
-    return (fn * nx + ftx, fn * ny + fty, fn * nz + ftz, -ri * cx, -ri * cy, -ri * cz)
+    return (fn * nx + ftx, fn * ny + fty, fn * nz + ftz, -arm * cx, -arm * cy, -arm * cz)
 
 
 @njit(cache=True, fastmath=True, inline="always")
@@ -364,8 +363,9 @@ def _integrate_chunk(c, x, v, w, rad, inv_m, inv_i, x_ref, f, t, hf, ht, cb, hof
                             ny = sgn
                         else:
                             nz = sgn
-                        wfx, wfy, wfz, wtx, wty, wtz = _wall_contact(
-                            i, wl, nx, ny, nz, delta, v, w, rad, whist, k, gn, kt, gt, mu_w, dt)
+                        wfx, wfy, wfz, wtx, wty, wtz = _surface_contact(
+                            i, wl, whist, v[i, 0], v[i, 1], v[i, 2], nx, ny, nz, delta, w, rad,
+                            k, gn, kt, gt, mu_w, dt)
                         fx += wfx
                         fy += wfy
                         fz += wfz
@@ -585,37 +585,14 @@ def _body_chunk(c, nchunks, x, v, w, rad, cand_f, bshape, bhalf, brot, bcen, bve
         vrx = v[i, 0] - ubx
         vry = v[i, 1] - uby
         vrz = v[i, 2] - ubz
-        vn = vrx * nx + vry * ny + vrz * nz
-        sd = math.sqrt(delta)
-        fn = sd * (k * delta - gn * vn)
-        if fn < 0.0:
-            fn = 0.0
-        # contact point q on the body surface: lever arm of the particle = d = r_i - delta
-        ai = ri - delta
-        wsx = ai * w[i, 0]
-        wsy = ai * w[i, 1]
-        wsz = ai * w[i, 2]
-        vtx = vrx - (wsy * nz - wsz * ny) - vn * nx
-        vty = vry - (wsz * nx - wsx * nz) - vn * ny
-        vtz = vrz - (wsx * ny - wsy * nx) - vn * nz
-        ftx, fty, ftz, hx, hy, hz = _tangential(
-            bhist[i, b, 0], bhist[i, b, 1], bhist[i, b, 2], vtx, vty, vtz,
-            nx, ny, nz, sd, fn, kt, gt, mu, dt)
-        bhist[i, b, 0] = hx
-        bhist[i, b, 1] = hy
-        bhist[i, b, 2] = hz
-        fx = fn * nx + ftx
-        fy = fn * ny + fty
-        fz = fn * nz + ftz
-        cx = ny * ftz - nz * fty
-        cy = nz * ftx - nx * ftz
-        cz = nx * fty - ny * ftx
+        fx, fy, fz, tx, ty, tz = _surface_contact(i, b, bhist, vrx, vry, vrz, nx, ny, nz, delta,
+                                                  w, rad, k, gn, kt, gt, mu, dt)
         cand_f[a, 0] = fx
         cand_f[a, 1] = fy
         cand_f[a, 2] = fz
-        cand_f[a, 3] = -ai * cx
-        cand_f[a, 4] = -ai * cy
-        cand_f[a, 5] = -ai * cz
+        cand_f[a, 3] = tx
+        cand_f[a, 4] = ty
+        cand_f[a, 5] = tz
         # reaction on the body at the contact point q
         bforce_chunks[c, b, 0] -= fx
         bforce_chunks[c, b, 1] -= fy
@@ -877,6 +854,36 @@ def move_bodies(step, bforce_chunks, bforce, bforce_sum, btrace, bfree, bmass, b
         bdisp[b] += (sp + om * breach[b]) * dt
 
 
+@njit(cache=True, fastmath=True, inline="always")
+def add_wall_forces(wall_force, wall_force_sum):
+    """Add this step's wall forces of all chunks (``wall_force`` (nchunks, 6)) to the sums."""
+    for wl in range(6):
+        s = 0.0
+        for c in range(wall_force.shape[0]):
+            s += wall_force[c, wl]
+        wall_force_sum[wl] += s
+
+
+@njit(cache=True, fastmath=True, inline="always")
+def stop_reason(max_disp2, bdisp, skin):
+    """Why stepping must stop after this step: 0 it need not, 1 a particle moved more than
+    skin/2 since the neighbour list was built (rebuild it), 2 a body moved more than one skin
+    since its candidate list was built (rebuild those)."""
+    dmax = 0.0
+    for c in range(max_disp2.shape[0]):
+        if max_disp2[c] > dmax:
+            dmax = max_disp2[c]
+    if dmax > 0.25 * skin * skin:
+        return 1
+    # body lists are built with a margin of 2 skins: a particle moves at most one skin
+    # between two particle rebuilds (skin/2 before and after a body-list build), so a
+    # list stays valid while its body has moved less than one skin
+    for b in range(bdisp.shape[0]):
+        if bdisp[b] > skin:
+            return 2
+    return 0
+
+
 @njit(cache=True, fastmath=True)
 def advance(nsteps, x, v, w, rad, inv_m, inv_i, x_ref, pi, pj, hist, f, t, hf, ht, cb, eb, hoff,
             scratch_in, scratch_out, whist, wall_lo, wall_hi, wall_on, wall_force, wall_force_sum,
@@ -893,8 +900,6 @@ def advance(nsteps, x, v, w, rad, inv_m, inv_i, x_ref, pi, pj, hist, f, t, hf, h
     """
     nbody = bshape.shape[0]
     nbc = bforce_chunks.shape[0]
-    nchunks = cb.shape[0] - 1
-    half_skin2 = 0.25 * skin * skin
     for step in range(nsteps):
         pair_forces(x, v, w, rad, pi, pj, hist, f, t, hf, ht, cb, eb, hoff, k, gn, kt, gt, mu_pp, dt,
                     scratch_in, scratch_out)
@@ -907,21 +912,8 @@ def advance(nsteps, x, v, w, rad, inv_m, inv_i, x_ref, pi, pj, hist, f, t, hf, h
                         brot, bomega, breach, bdisp, g, dt)
         integrate(x, v, w, rad, inv_m, inv_i, x_ref, f, t, hf, ht, cb, hoff, whist, wall_lo,
                   wall_hi, wall_on, wall_force, g, k, gn, kt, gt, mu_pw, dt, skin, max_disp2)
-        for wl in range(6):
-            s = 0.0
-            for c in range(nchunks):
-                s += wall_force[c, wl]
-            wall_force_sum[wl] += s
-        dmax = 0.0
-        for c in range(nchunks):
-            if max_disp2[c] > dmax:
-                dmax = max_disp2[c]
-        if dmax > half_skin2:
-            return step + 1, 1
-        # body lists are built with a margin of 2 skins: a particle moves at most one skin
-        # between two particle rebuilds (skin/2 before and after a body-list build), so a
-        # list stays valid while its body has moved less than one skin
-        for b in range(nbody):
-            if bdisp[b] > skin:
-                return step + 1, 2
+        add_wall_forces(wall_force, wall_force_sum)
+        reason = stop_reason(max_disp2, bdisp, skin)
+        if reason:
+            return step + 1, reason
     return nsteps, 0

@@ -157,7 +157,6 @@ def advance(tid, nthreads, nsteps, sync, x, v, w, rad, inv_m, inv_i, x_ref, pi, 
     nbody = bshape.shape[0]
     c0 = (tid * nchunks + nthreads - 1) // nthreads
     c1 = ((tid + 1) * nchunks + nthreads - 1) // nthreads
-    half_skin2 = 0.25 * skin * skin
     sense = 0
     for step in range(nsteps):
         for c in range(c0, c1):
@@ -182,20 +181,10 @@ def advance(tid, nthreads, nsteps, sync, x, v, w, rad, inv_m, inv_i, x_ref, pi, 
         # wall_force, max_disp2 and bdisp stay put until every thread has passed the next
         # barrier, and every thread reads the same values: they all stop at the same step
         if tid == 0:
-            for wl in range(6):
-                s = 0.0
-                for c in range(nchunks):
-                    s += wall_force[c, wl]
-                wall_force_sum[wl] += s
-        dmax = 0.0
-        for c in range(nchunks):
-            if max_disp2[c] > dmax:
-                dmax = max_disp2[c]
-        if dmax > half_skin2:
-            return step + 1, 1
-        for b in range(nbody):
-            if bdisp[b] > skin:
-                return step + 1, 2
+            K.add_wall_forces(wall_force, wall_force_sum)
+        reason = K.stop_reason(max_disp2, bdisp, skin)
+        if reason:
+            return step + 1, reason
     return nsteps, 0
 
 
