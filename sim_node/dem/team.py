@@ -7,8 +7,10 @@ particles move between the cores' caches from one phase to the next. Here ``nthr
 one call for many steps. They meet at a spin barrier between the phases, and thread ``t`` always
 works on the same chunks, so its particles stay in its core's cache.
 
-The arithmetic per chunk is the same as the ``prange`` path's (:func:`.kernels._pair_chunk` and
-:func:`.kernels._integrate_chunk`), and so are the results, bit for bit.
+Bodies (the robot's segments, an impact ball) take one body-contact chunk per thread beside the
+pair chunks, and thread 0 moves them between the phases. The chunk code is the ``prange``
+path's (:func:`.kernels._pair_chunk`, ``_body_chunk``, ``_integrate_chunk``, ``move_bodies``),
+and so are the results, bit for bit.
 
 Spin barriers need every thread on its own core: :func:`usable` says when that holds.
 """
