@@ -37,6 +37,13 @@ def main(argv=None) -> int:
                     help="numba threads (default: all cores). Use 1 for a background run at low "
                          "priority on a busy host: every DEM step waits for all threads at its "
                          "barriers, and a thread that is scheduled rarely then stalls the others")
+    ap.add_argument("--dem-param", action="append", default=[], metavar="NAME=VALUE",
+                    help="change a contact constant of the prepared bed for this swim, e.g. "
+                         "mu_pb=0.5 (repeatable; one of k, G_n, mu_pp, mu_pb, mu_pw, kt_ratio, "
+                         "Gt_ratio; a new k wants a bed prepared with it). The bed can be shared "
+                         "between runs: --bed")
+    ap.add_argument("--bed", default=None,
+                    help="prepared bed to use (default OUT/bed.npz, made there if missing)")
     ap.add_argument("--out", required=True)
     args = ap.parse_args(argv)
     if args.threads:
@@ -59,12 +66,22 @@ def main(argv=None) -> int:
                "depth": r.depth * s, "mass": r.mass * s ** 3,
                "start": {"x": 0.5 * r.length * s + 0.04, "y": box[1] / 2, "heading": 0.0}},
         wave={"frequency": args.frequency, "ramp_cycles": args.ramp})
-    bed = out / "bed.npz"
+    bed = Path(args.bed) if args.bed else out / "bed.npz"
+    overrides = {}
+    for item in args.dem_param:
+        name, sep, value = item.partition("=")
+        if not sep:
+            ap.error(f"--dem-param {item!r}: expected NAME=VALUE, e.g. mu_pb=0.5")
+        try:
+            overrides[name.strip()] = float(value)
+        except ValueError:
+            ap.error(f"--dem-param {item!r}: {value!r} is not a number")
     t0 = time.perf_counter()
     if not bed.exists():
         prepare_robot_bed(cfg, box, args.depth, pour_steps=args.pour_steps, out=bed)
     prep_s = time.perf_counter() - t0
-    dem_cfg = cfg.with_changes(medium={"model": "dem", "preset": "dem-plastic-6mm", "bed": str(bed)})
+    dem_cfg = cfg.with_changes(medium={"model": "dem", "preset": "dem-plastic-6mm", "bed": str(bed)},
+                               dem={"params": overrides})
     t0 = time.perf_counter()
     res, m = run_wave(dem_cfg, cycles=args.cycles, physics="dem", output_dt=0.01,
                       checkpoint=out / "checkpoint.npz", checkpoint_every=0.05)
@@ -72,7 +89,7 @@ def main(argv=None) -> int:
     _, m_rft = run_wave(cfg, cycles=args.cycles, physics="rft")
     result = {
         "robot_scale": s, "box_m": box, "bed_depth_m": args.depth, "frequency_hz": args.frequency,
-        "cycles": args.cycles,
+        "cycles": args.cycles, "dem_params": overrides,
         "dem": {"eta": m.eta, "speed_m_s": m.speed, "wavelength_m": m.wavelength,
                 "amplitude_ratio": m.amplitude_ratio, "torque_peak_Nm": m.torque_peak,
                 "wall_s": dem_s, "bed_prep_wall_s": prep_s},

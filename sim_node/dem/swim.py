@@ -84,6 +84,29 @@ def load_robot_bed(cfg: RunConfig, path: str | Path,
 MODEL_VERSION = 2
 
 
+#: Contact constants a run may change on a prepared bed (``dem: {params: {mu_pb: 0.4}}`` in
+#: the run config), for sensitivity runs. A bed settled under another ``k`` has other overlaps:
+#: for a different stiffness, prepare a bed with it.
+CONTACT_OVERRIDES = ("k", "G_n", "mu_pp", "mu_pb", "mu_pw", "kt_ratio", "Gt_ratio")
+
+
+def contact_overrides(dem_cfg: dict) -> dict[str, float]:
+    """The ``params`` of the run config's ``dem`` section, checked (UserError names the key)."""
+    raw = dem_cfg.get("params") or {}
+    if not isinstance(raw, dict):
+        raise UserError(f"dem.params = {raw!r}: must be a mapping such as {{mu_pb: 0.4}}")
+    out = {}
+    for key, value in raw.items():
+        if key not in CONTACT_OVERRIDES:
+            raise UserError(f"dem.params.{key}: not a contact parameter a run can change "
+                            f"(one of {', '.join(CONTACT_OVERRIDES)})")
+        try:
+            out[key] = float(value)
+        except (TypeError, ValueError):
+            raise UserError(f"dem.params.{key} = {value!r}: must be a number") from None
+    return out
+
+
 def _run_key(cfg: RunConfig, ct, cm, output_dt, t_end, coupling_steps, bed) -> str:
     h = hashlib.sha256()
     h.update(f"dem-robot-{MODEL_VERSION}".encode())
@@ -114,6 +137,8 @@ def simulate(cfg: RunConfig, commands_t, commands, effects=(), output_dt: float 
         raise UserError("effects are not modelled with physics 'dem' (use physics 'rft' for "
                         f"{', '.join(getattr(e, 'name', str(e)) for e in effects)})")
     dem_cfg = cfg.extra.get("dem") or {}
+    overrides = contact_overrides(dem_cfg)
+    DemParams().replace(**overrides)  # out-of-range values refused before the bed is loaded
     if bed is None:
         bed = cfg.medium.extra.get("bed") or dem_cfg.get("bed")
     prepare = bool(dem_cfg.get("prepare", False))
@@ -143,6 +168,10 @@ def simulate(cfg: RunConfig, commands_t, commands, effects=(), output_dt: float 
                                               progress=progress, out=bed)
             robot.coupling_steps = coupling_steps
         robot.t = 0.0
+    if overrides:
+        system.params = system.params.replace(**overrides)
+        log.info("contact parameters for this run: %s",
+                 ", ".join(f"{k} = {v:g}" for k, v in overrides.items()))
     interval = system.params.dt * coupling_steps
     n_intervals = int(math.ceil(t_end / interval - 1e-9))
     out_every = max(1, int(round(output_dt / interval)))

@@ -49,3 +49,21 @@ def test_robot_follows_servo_model_and_feels_the_medium(small_cfg, small_bed, tm
     again = simulate(small_cfg, t, cmd, output_dt=0.005, t_end=0.03, bed=small_bed,
                      progress=False, checkpoint=tmp_path / "ck.npz", checkpoint_every=0.01)
     np.testing.assert_allclose(again.segment_pose, res.segment_pose)
+
+
+def test_contact_parameters_can_be_changed_for_one_run(small_cfg, small_bed):
+    """`dem: {params: {...}}` changes the contact constants of a prepared bed for one run
+    (sensitivity runs); names and values are checked before the bed is loaded."""
+    from sandswim_core.errors import ConfigError, UserError
+
+    t = np.arange(0, 0.04, 0.02)
+    cmd = np.array([[0.4, -0.4], [0.4, -0.4]])
+    kw = dict(output_dt=0.005, t_end=0.02, bed=small_bed, progress=False)
+    rough = simulate(small_cfg, t, cmd, **kw)
+    slick = simulate(small_cfg.with_changes(dem={"params": {"mu_pb": 0.0}}), t, cmd, **kw)
+    assert np.abs(rough.torque[1:]).max() > 1e-4
+    assert not np.allclose(slick.torque, rough.torque, rtol=1e-3, atol=0)
+    with pytest.raises(UserError, match=r"dem\.params\.diameter: not a contact parameter"):
+        simulate(small_cfg.with_changes(dem={"params": {"diameter": 0.01}}), t, cmd, **kw)
+    with pytest.raises(ConfigError, match="mu_pb"):
+        simulate(small_cfg.with_changes(dem={"params": {"mu_pb": -1}}), t, cmd, **kw)
