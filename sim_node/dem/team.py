@@ -17,6 +17,7 @@ Spin barriers need every thread on its own core: :func:`usable` says when that h
 from __future__ import annotations
 
 import os
+import platform
 import threading
 import warnings
 
@@ -39,6 +40,18 @@ warnings.filterwarnings("ignore", category=NumbaPerformanceWarning,
 #: slow the writers of another.
 _COUNT, _SENSE = 0, 8
 SYNC_SIZE = 16
+#: ``pause`` exists on x86 only (the LLVM intrinsic would not compile on, e.g., aarch64).
+_X86 = platform.machine().lower() in ("x86_64", "amd64", "i386", "i686")
+
+
+def _is_int64_array(arr) -> bool:
+    return isinstance(arr, types.Array) and arr.dtype == types.int64
+
+
+def _call_external(builder, name: str, ret=ir.VoidType()) -> None:
+    """Call the argument-less external (or LLVM intrinsic) function ``name``."""
+    fn = cgutils.get_or_insert_function(builder.module, ir.FunctionType(ret, []), name)
+    builder.call(fn, [])
 
 
 def _item_pointer(context, builder, arr_type, arr, idx):
@@ -49,7 +62,7 @@ def _item_pointer(context, builder, arr_type, arr, idx):
 @intrinsic
 def _atomic_add(typingctx, arr, idx, val):
     """``arr[idx] += val`` as one atomic (sequentially consistent) operation; returns the old value."""
-    if not (isinstance(arr, types.Array) and arr.dtype == types.int64):
+    if not _is_int64_array(arr):
         return None
 
     def codegen(context, builder, sig, args):
@@ -62,7 +75,7 @@ def _atomic_add(typingctx, arr, idx, val):
 @intrinsic
 def _atomic_load(typingctx, arr, idx):
     """``arr[idx]`` read with acquire ordering (the compiler may not hoist it out of a loop)."""
-    if not (isinstance(arr, types.Array) and arr.dtype == types.int64):
+    if not _is_int64_array(arr):
         return None
 
     def codegen(context, builder, sig, args):
@@ -75,7 +88,7 @@ def _atomic_load(typingctx, arr, idx):
 @intrinsic
 def _atomic_store(typingctx, arr, idx, val):
     """``arr[idx] = val`` with release ordering (everything written before it is seen first)."""
-    if not (isinstance(arr, types.Array) and arr.dtype == types.int64):
+    if not _is_int64_array(arr):
         return None
 
     def codegen(context, builder, sig, args):
@@ -91,9 +104,8 @@ def _cpu_relax(typingctx):
     """The x86 ``pause`` hint inside a spin loop (kinder to the sibling hyperthread)."""
 
     def codegen(context, builder, sig, args):
-        fn = cgutils.get_or_insert_function(builder.module, ir.FunctionType(ir.VoidType(), []),
-                                            "llvm.x86.sse2.pause")
-        builder.call(fn, [])
+        if _X86:  # elsewhere the spin simply re-reads
+            _call_external(builder, "llvm.x86.sse2.pause")
         return context.get_dummy_value()
 
     return types.void(), codegen
@@ -104,9 +116,7 @@ def _sched_yield(typingctx):
     """libc ``sched_yield()``: give the core to another runnable thread."""
 
     def codegen(context, builder, sig, args):
-        fn = cgutils.get_or_insert_function(builder.module, ir.FunctionType(ir.IntType(32), []),
-                                            "sched_yield")
-        builder.call(fn, [])
+        _call_external(builder, "sched_yield", ir.IntType(32))
         return context.get_dummy_value()
 
     return types.void(), codegen
