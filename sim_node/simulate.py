@@ -261,7 +261,7 @@ def simulate(cfg: RunConfig, commands_t: Sequence[float] | np.ndarray,
              commands: np.ndarray, effects: Iterable[Effect] | None = None,
              physics: str = "rft", output_dt: float | None = None, t_end: float | None = None,
              dt: float = DEFAULT_DT, body_elements: int = DEFAULT_BODY_ELEMENTS,
-             **options) -> SimResult:
+             medium: RFTMedium | None = None, **options) -> SimResult:
     """Simulate the robot of ``cfg`` under joint commands and return the sampled run.
 
     ``commands_t`` (K,) s, ``commands`` (K, N) rad: command k is held from ``commands_t[k]``
@@ -269,7 +269,9 @@ def simulate(cfg: RunConfig, commands_t: Sequence[float] | np.ndarray,
     :class:`sim_node.effects.Effect`. ``physics``: ``"rft"`` (this module) or ``"dem"``
     (:mod:`sim_node.dem`, loaded on demand). ``output_dt``: sample spacing (s), default one
     camera frame (1/camera.fps). ``t_end``: default one frame after the last command.
-    The body starts straight at ``robot.start`` at t = 0.
+    ``medium``: RFT coefficients to use instead of ``cfg.medium.preset`` (rft physics only,
+    e.g. a drag fit not yet saved as a preset). The body starts straight at ``robot.start``
+    at t = 0.
     """
     if physics not in PHYSICS:
         raise UserError(f"physics = {physics!r}: must be one of {', '.join(PHYSICS)}")
@@ -283,12 +285,14 @@ def simulate(cfg: RunConfig, commands_t: Sequence[float] | np.ndarray,
     if not t_end > 0:
         raise UserError(f"t_end = {t_end!r}: must be > 0 s")
     if physics == "dem":
+        if medium is not None:
+            raise UserError("medium: RFT coefficients apply to rft physics only")
         return _simulate_dem(cfg, ct, cm, effects, output_dt, t_end, **options)
     if options:
         raise UserError(f"unknown simulate() options for rft physics: {', '.join(options)}")
 
     wall0 = time.perf_counter()
-    sim = Simulator(cfg, effects, dt=dt, body_elements=body_elements)
+    sim = Simulator(cfg, effects, dt=dt, body_elements=body_elements, medium=medium)
     n_out = int(math.floor(t_end / output_dt + 1e-9))
     out_t = np.arange(1, n_out + 1) * output_dt
     first = sim.state_sample()

@@ -1,4 +1,5 @@
-"""``sandswim calibrate impact``: fit the DEM contact law (k, G_n) to a measured impact trace."""
+"""``sandswim calibrate impact|drag``: fit the DEM contact law (k, G_n) to a measured impact trace;
+fit the RFT law to DEM drag tests of a segment-sized block."""
 from __future__ import annotations
 
 import argparse
@@ -7,9 +8,13 @@ from pathlib import Path
 
 from ._common import finite_float, float_list
 
+DRAG_BED_BOX = (0.30, 0.24)  # m: default drag bed, x, y (guarded block broadside: 5 cm from the walls)
+DRAG_BED_DEPTH = 0.11        # m, after levelling
+SEED_BROADSIDE_N = 3.2       # N: the seed's drag of one motor-sized block, 4 cm deep, 0.25 m/s
+
 
 def register(sub) -> None:
-    p = sub.add_parser("calibrate", help="calibrate the DEM medium (impact test)",
+    p = sub.add_parser("calibrate", help="calibrate the DEM medium (impact and drag tests)",
                        description="Calibrate the DEM medium against measurements.")
     targets = p.add_subparsers(dest="target", metavar="TEST")
     t = targets.add_parser(
@@ -39,17 +44,24 @@ to sandswim_core/presets/ to use it by name). Each trial runs one DEM impact (se
         description="""\
 Drag test: a block the size of one robot segment (0.0686 x 0.028 x 0.054 m) is dragged at
 --speed (m/s) with its top --depth below the surface, its velocity at each of --angles (deg) to
-its long axis. The mean resistive force per unit length (N/m) is fitted to the RFT law of
-CONTRACT §6 (C_S, C_F, C_L, cot gamma_0). Writes DIR/drag.json, DIR/drag_fit.png and
-DIR/dem-calibrated.yaml, a medium preset for the RFT simulator (copy it to
-sandswim_core/presets/). Default bed: pour and level 0.30 x 0.16 m, 0.11 m deep (~4e4 spheres;
-tens of minutes on 2 cores).""")
-    d.add_argument("--angles", type=float_list, default=[0, 30, 60, 90], metavar="A1,A2,...",
-                   help="angles psi (deg, 0-90) between velocity and block axis (default 0,30,60,90)")
+its long axis. A guard block --guard m long rides at each end of its axis, so that, as for a
+segment inside the robot's chain, no grains meet the measured block's end faces. The mean
+resistive force per unit length (N/m) on the middle block is fitted to the RFT law of
+CONTRACT §6 (C_S, C_F, C_L, cot gamma_0). The block is also dragged alone broadside, the seed's
+drag measurement (3.2 N at 4 cm, 0.25 m/s), for comparison. Writes DIR/drag.json,
+DIR/drag_fit.png and DIR/dem-calibrated.yaml, a medium preset for the RFT simulator (copy it to
+sandswim_core/presets/). Default bed: pour and level 0.30 x 0.24 m, 0.11 m deep (~6e4 spheres;
+tens of minutes on 2 cores; --save-bed keeps it for the next run).""")
+    d.add_argument("--angles", type=float_list, default=[0, 15, 30, 45, 60, 75, 90], metavar="A1,A2,...",
+                   help="angles psi (deg, 0-90) between velocity and block axis (default 0,15,...,90)")
     d.add_argument("--speed", type=finite_float, default=0.25, help="m/s (default 0.25, the seed's)")
     d.add_argument("--depth", type=finite_float, default=0.04, help="block top below surface, m (default 0.04)")
     d.add_argument("--travel", type=finite_float, default=0.05, help="drag distance, m (default 0.05)")
+    d.add_argument("--guard", type=finite_float, default=round(0.5 * 0.48 / 7, 4),
+                   help="guard block length at each end, m (default %(default)s, half a segment; "
+                        "0: the block alone, end faces included)")
     d.add_argument("--bed", metavar="BED.npz", default=None, help="levelled bed (default: pour one)")
+    d.add_argument("--save-bed", metavar="BED.npz", default=None, help="save the poured bed here")
     d.add_argument("--out", required=True, metavar="DIR", help="output directory")
     d.set_defaults(func=run_drag)
     p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
@@ -106,44 +118,83 @@ def run_impact(args) -> int:
 
 
 def run_drag(args) -> int:
-    import numpy as np
-    import yaml
+    from tqdm import tqdm
 
     from sandswim_core.errors import UserError
-    from sim_node.dem import DemSystem
-    from sim_node.dem.drag import drag_test, fit_rft, rft_forces, rft_preset
-    from sim_node.dem.robot import level, pour_bed
+    from sim_node.dem.drag import SEGMENT_SIZE, drag_test, fit_rft, swim_eta
 
     if not args.angles or min(args.angles) < 0 or max(args.angles) > 90:
         raise UserError(f"--angles {args.angles}: each must be in [0, 90] deg")
     if len(args.angles) < 3:
         raise UserError("--angles: need at least 3 angles to fit the RFT law")
-    if args.bed:
-        bed = DemSystem.load(args.bed)
-    else:
-        bed = pour_bed((0.30, 0.16), 0.11)
-        bed.run(30000, progress=True, desc="pour")
-        level(bed, 0.11)
-        bed.run(5000, progress=True, desc="settle")
-    from tqdm import tqdm
-    points = []
-    for a in tqdm(args.angles, desc="drag tests", unit="angle"):
+    if args.guard < 0:
+        raise UserError(f"--guard {args.guard}: must be >= 0 m")
+    bed = _drag_bed(args.bed, args.save_bed)
+    kw = dict(speed=args.speed, depth=args.depth, travel=args.travel)
+
+    def drag(angle, guard):
         try:
-            points.append(drag_test(bed, a, speed=args.speed, depth=args.depth, travel=args.travel))
+            return drag_test(bed, angle, guard=guard, **kw)
         except ValueError as exc:
-            raise UserError(f"drag test at {a:g} deg: {exc} (shorten --travel or use a longer bed)") from None
+            raise UserError(f"drag test at {angle:g} deg: {exc} (shorten --travel or --guard, "
+                            f"or use a larger bed)") from None
+
+    points = [drag(a, args.guard) for a in tqdm(args.angles, desc="drag tests", unit="angle")]
+    alone = drag(90.0, 0.0)
+    broadside_n = alone.f_perp * SEGMENT_SIZE[0]
     fit = fit_rft(points)
+    eta = swim_eta(fit)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "drag.json").write_text(json.dumps(
         {"points": [pt.__dict__ for pt in points], "fit": fit, "speed": args.speed,
-         "depth": args.depth}, indent=2))
+         "depth": args.depth, "guard": args.guard, "alone_broadside": alone.__dict__,
+         "alone_broadside_force_n": broadside_n, "seed_broadside_force_n": SEED_BROADSIDE_N,
+         "rft_swim_eta": eta}, indent=2))
+    _write_drag_preset(out / "dem-calibrated.yaml", fit, args)
+    _plot_drag(out / "drag_fit.png", points, fit)
+    print(f"C_S = {fit['C_S']:.3g} N/m, C_F = {fit['C_F']:.3g} N/m, C_L = {fit['C_L']:.3g} N/m, "
+          f"cot_gamma0 = {fit['cot_gamma0']:.3g}; one block alone broadside {broadside_n:.3g} N "
+          f"(seed {SEED_BROADSIDE_N:g} N); the 7-segment robot in RFT with this fit swims at eta "
+          f"{eta:.3g}; wrote {out}/")
+    return 0
+
+
+def _drag_bed(path, save_path):
+    """The bed to drag through: loaded from ``path``, or poured, levelled and settled."""
+    from sim_node.dem import DemSystem
+    from sim_node.dem.robot import level, pour_bed
+
+    if path:
+        return DemSystem.load(path)
+    bed = pour_bed(DRAG_BED_BOX, DRAG_BED_DEPTH)
+    bed.run(30000, progress=True, desc="pour")
+    level(bed, DRAG_BED_DEPTH)
+    bed.run(5000, progress=True, desc="settle")
+    if save_path:
+        bed.save(save_path)
+    return bed
+
+
+def _write_drag_preset(path: Path, fit: dict, args) -> None:
+    import yaml
+
+    from sim_node.dem.drag import rft_preset
+
     preset = rft_preset(fit, args.depth, f"sandswim calibrate drag: DEM block drag at "
-                                         f"{args.speed:g} m/s, angles {args.angles}, rms {fit['rms']:.3g} N/m")
-    (out / "dem-calibrated.yaml").write_text(yaml.safe_dump(preset, sort_keys=False))
+                                         f"{args.speed:g} m/s, guards {args.guard:g} m, "
+                                         f"angles {args.angles}, rms {fit['rms']:.3g} N/m")
+    path.write_text(yaml.safe_dump(preset, sort_keys=False))
+
+
+def _plot_drag(path: Path, points, fit: dict) -> None:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    import numpy as np
+
+    from sim_node.dem.drag import rft_forces
+
     psi = np.linspace(0, np.pi / 2, 50)
     fp, fl = rft_forces(psi, fit["C_S"], fit["C_F"], fit["C_L"], fit["cot_gamma0"])
     fig, ax = plt.subplots(figsize=(6, 4))
@@ -155,7 +206,5 @@ def run_drag(args) -> int:
     ax.set_ylabel("force per unit length (N/m)")
     ax.legend()
     fig.tight_layout()
-    fig.savefig(out / "drag_fit.png", dpi=120)
-    print(f"C_S = {fit['C_S']:.3g} N/m, C_F = {fit['C_F']:.3g} N/m, C_L = {fit['C_L']:.3g} N/m, "
-          f"cot_gamma0 = {fit['cot_gamma0']:.3g}; wrote {out}/")
-    return 0
+    fig.savefig(path, dpi=120)
+    plt.close(fig)

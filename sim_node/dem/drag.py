@@ -11,6 +11,13 @@ is what resistive force theory (CONTRACT §6) describes::
 
 :func:`fit_rft` finds C_S, C_F, C_L (linear least squares) and cot(gamma_0) (grid) from the
 measured forces; :func:`rft_preset` turns them into a medium preset (``dem-calibrated``).
+
+A block dragged alone meets grains on its two end faces too; a segment inside the robot's chain
+does not (its neighbours cover them), and RFT's force per unit length is that of an element
+inside a long body. With ``guard`` > 0 the block gets a guard block of that length at each end
+of its axis, moving with it, and only the middle block's force is measured: the end faces'
+share is then left out. ``guard = 0`` is the block alone, as in the seed's drag measurement
+(3.2 N broadside for one motor-sized block at 4 cm, 0.25 m/s).
 """
 from __future__ import annotations
 
@@ -22,6 +29,8 @@ import numpy as np
 from .engine import Body, DemSystem
 
 SEGMENT_SIZE = (0.48 / 7, 0.028, 0.054)  # m: one robot segment (CONTRACT §2)
+#: m: least gap between the dragged blocks and a wall (refused below; the default beds leave more)
+WALL_GAP = 0.01
 
 
 @dataclass
@@ -32,8 +41,15 @@ class DragPoint:
 
 
 def drag_test(bed: DemSystem, psi_deg: float, speed: float = 0.25, depth: float = 0.04,
-              travel: float = 0.04, size=SEGMENT_SIZE, surface: float | None = None) -> DragPoint:
-    """Drag the block through a copy of ``bed`` at ``psi_deg`` (deg) and ``speed`` (m/s)."""
+              travel: float = 0.04, size=SEGMENT_SIZE, surface: float | None = None,
+              guard: float = 0.0) -> DragPoint:
+    """Drag the block through a copy of ``bed`` at ``psi_deg`` (deg) and ``speed`` (m/s).
+
+    ``depth`` (m): block top below the surface; ``travel`` (m): drag distance, forces averaged
+    over its second half; ``size`` (m): block length, width, height; ``guard`` (m): length of
+    the guard block at each end (0: none, see the module docstring). Forces per unit length of
+    the measured block, N/m.
+    """
     p = bed.params
     ids_x = bed.positions_by_id()
     rad = np.empty_like(bed.rad)
@@ -45,19 +61,29 @@ def drag_test(bed: DemSystem, psi_deg: float, speed: float = 0.25, depth: float 
     # block axis along x rotated by -psi so that the velocity (+x) makes angle psi with it
     c, sn = math.cos(-psi), math.sin(-psi)
     rot = np.array([[c, -sn, 0.0], [sn, c, 0.0], [0.0, 0.0, 1.0]])
-    half_ext = 0.5 * (abs(size[0] * c) + abs(size[1] * sn))
-    x0 = half_ext + 0.01
-    if x0 + travel + half_ext > lx - 0.01:
+    length = size[0] + 2.0 * guard
+    half_x = 0.5 * (abs(length * c) + abs(size[1] * sn))
+    half_y = 0.5 * (abs(length * sn) + abs(size[1] * c))
+    x0 = half_x + WALL_GAP
+    if x0 + travel + half_x > lx - WALL_GAP:
         raise ValueError("bed too short for this travel")
+    if half_y > 0.5 * ly - WALL_GAP:
+        raise ValueError(f"bed too narrow: the blocks span {2 * half_y:.3g} m across a "
+                         f"{ly:.3g} m bed")
     z = surface - depth - 0.5 * size[2]
-    block = Body("box", size, centre=(x0, 0.5 * ly, z), rot=rot, velocity=(speed, 0.0, 0.0))
-    s.set_bodies([block])
+    centre = np.array([x0, 0.5 * ly, z])
+    bodies = [Body("box", size, centre=centre, rot=rot, velocity=(speed, 0.0, 0.0))]
+    for side in ((-1.0, 1.0) if guard > 0.0 else ()):
+        offset = side * 0.5 * (size[0] + guard) * rot[:, 0]
+        bodies.append(Body("box", (guard, size[1], size[2]), centre=centre + offset, rot=rot,
+                           velocity=(speed, 0.0, 0.0), name="guard"))
+    s.set_bodies(bodies)
     from .robot import carve_bodies
-    carve_bodies(s, [0])
+    carve_bodies(s, range(len(bodies)))
     steps = int(round(travel / speed / p.dt))
-    trace = np.zeros((steps, 1, 6))
+    trace = np.zeros((steps, len(bodies), 6))
     s.run(steps, trace=trace)
-    f = trace[steps // 2:, 0, :2].mean(0)  # N, force of the medium on the block (x, y)
+    f = trace[steps // 2:, 0, :2].mean(0)  # N, force of the medium on the measured block (x, y)
     axis = rot[:2, 0]
     normal = np.array([-axis[1], axis[0]])
     # the velocity has components >= 0 along the axis and the normal; the resistive force
@@ -91,6 +117,18 @@ def fit_rft(points: list[DragPoint], cot_grid=None) -> dict:
             best = {"C_S": float(coef[0]), "C_F": float(coef[1]), "C_L": float(coef[2]),
                     "cot_gamma0": float(cg), "rms": rms}
     return best
+
+
+def swim_eta(fit: dict, cfg=None, cycles: int = 2) -> float:
+    """Wave efficiency of the robot of ``cfg`` (default: the seed's 7-segment robot and wave)
+    swimming in RFT with the fitted coefficients: what the fit predicts for the DEM swim."""
+    from sandswim_core.config import default_config
+    from sim_node.model import RFTMedium
+    from sim_node.runs import run_wave
+
+    medium = RFTMedium(fit["C_S"], fit["C_F"], fit["C_L"], fit["cot_gamma0"], "drag fit")
+    _, metrics = run_wave(cfg or default_config(), cycles=cycles, medium=medium)
+    return float(metrics.eta)
 
 
 def rft_preset(fit: dict, depth: float, source: str) -> dict:

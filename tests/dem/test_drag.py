@@ -4,7 +4,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from sim_node.dem.drag import DragPoint, drag_test, fit_rft, rft_forces, rft_preset
+from sandswim_ros.cli import main
+from sim_node.dem.drag import DragPoint, drag_test, fit_rft, rft_forces, rft_preset, swim_eta
 from sim_node.dem.robot import level, pour_bed
 
 
@@ -20,15 +21,56 @@ def test_rft_fit_recovers_the_reference_law():
     assert preset["model"] == "rft" and preset["name"] == "dem-calibrated"
 
 
-def test_dem_block_drags_harder_broadside():
+@pytest.fixture(scope="module")
+def small_bed():
     bed = pour_bed((0.16, 0.06), 0.05, seed=5)
     bed.run(8000)
     level(bed, 0.045)
     bed.run(1000)
-    size = (0.03, 0.012, 0.015)
-    kw = dict(speed=0.25, depth=0.01, travel=0.03, size=size)
-    along = drag_test(bed, 0.0, **kw)
-    broad = drag_test(bed, 90.0, **kw)
+    return bed
+
+
+SMALL_BLOCK = dict(speed=0.25, depth=0.01, travel=0.03, size=(0.03, 0.012, 0.015))
+
+
+def test_dem_block_drags_harder_broadside(small_bed):
+    along = drag_test(small_bed, 0.0, **SMALL_BLOCK)
+    broad = drag_test(small_bed, 90.0, **SMALL_BLOCK)
     assert along.f_par > 0.0 and broad.f_perp > 0.0  # resistive: opposes the motion
     assert broad.f_perp > 1.3 * along.f_par, (along, broad)
     assert abs(along.f_perp) < 0.5 * along.f_par  # no net sideways push when moving lengthwise
+
+
+def test_guards_take_the_end_faces_off_the_measured_block(small_bed):
+    """Lengthwise, a block alone pushes grains with its front face; between two guards it only
+    rubs along its sides, as a segment inside the robot does."""
+    alone = drag_test(small_bed, 0.0, **SMALL_BLOCK)
+    guarded = drag_test(small_bed, 0.0, guard=0.015, **SMALL_BLOCK)
+    assert 0.0 < guarded.f_par < 0.3 * alone.f_par, (alone, guarded)
+
+
+def test_a_block_too_wide_for_the_bed_is_refused(small_bed):
+    with pytest.raises(ValueError, match="bed too narrow"):
+        drag_test(small_bed, 90.0, guard=0.02, **SMALL_BLOCK)
+
+
+def test_swim_eta_of_a_fit_follows_the_ratio_of_lateral_to_axial_drag():
+    """The reference law gives the 7-segment robot eta 0.34 (docs/simulation.md); less axial
+    resistance (lower C_F) lets it swim more efficiently, more makes it slip."""
+    ref = {"C_S": 34.4, "C_F": 16.5, "C_L": 0.0, "cot_gamma0": 1.93}
+    eta_ref = swim_eta(ref)
+    assert eta_ref == pytest.approx(0.34, abs=0.02)
+    assert swim_eta({**ref, "C_F": 8.0}) > eta_ref + 0.05
+    assert swim_eta({**ref, "C_F": 40.0}) < eta_ref - 0.05
+    assert swim_eta({**ref, "C_S": 2 * 34.4, "C_F": 2 * 16.5}) == pytest.approx(eta_ref, abs=1e-3)
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--angles", "0,90"], "need at least 3 angles"),
+    (["--angles", "0,45,120"], "each must be in [0, 90] deg"),
+    (["--guard", "-0.01"], "--guard -0.01: must be >= 0 m"),
+])
+def test_drag_cli_refuses_bad_arguments_before_any_work(tmp_path, capsys, argv, message):
+    assert main(["calibrate", "drag", *argv, "--out", str(tmp_path / "out")]) == 2
+    assert message in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
