@@ -52,7 +52,8 @@ def main(argv=None) -> int:
     logging.basicConfig(level=logging.INFO, format="%(message)s")
 
     from sandswim_core.config import default_config
-    from sim_node.dem.swim import prepare_robot_bed
+    from sandswim_core.errors import UserError
+    from sim_node.dem.swim import parse_overrides, prepare_robot_bed
     from sim_node.runs import run_wave
 
     out = Path(args.out)
@@ -67,15 +68,10 @@ def main(argv=None) -> int:
                "start": {"x": 0.5 * r.length * s + 0.04, "y": box[1] / 2, "heading": 0.0}},
         wave={"frequency": args.frequency, "ramp_cycles": args.ramp})
     bed = Path(args.bed) if args.bed else out / "bed.npz"
-    overrides = {}
-    for item in args.dem_param:
-        name, sep, value = item.partition("=")
-        if not sep:
-            ap.error(f"--dem-param {item!r}: expected NAME=VALUE, e.g. mu_pb=0.5")
-        try:
-            overrides[name.strip()] = float(value)
-        except ValueError:
-            ap.error(f"--dem-param {item!r}: {value!r} is not a number")
+    try:
+        overrides = parse_overrides(args.dem_param)
+    except UserError as exc:
+        ap.error(f"--dem-param: {exc}")
     t0 = time.perf_counter()
     if not bed.exists():
         prepare_robot_bed(cfg, box, args.depth, pour_steps=args.pour_steps, out=bed)

@@ -60,6 +60,10 @@ tens of minutes on 2 cores; --save-bed keeps it for the next run).""")
     d.add_argument("--guard", type=finite_float, default=round(0.5 * 0.48 / 7, 4),
                    help="guard block length at each end, m (default %(default)s, half a segment; "
                         "0: the block alone, end faces included)")
+    d.add_argument("--dem-param", action="append", default=[], metavar="NAME=VALUE",
+                   help="change a contact constant for the drag runs, e.g. mu_pb=0.5 (repeatable; "
+                        "one of k, G_n, mu_pp, mu_pb, mu_pw, kt_ratio, Gt_ratio; the bed is "
+                        "poured with the preset's values)")
     d.add_argument("--bed", metavar="BED.npz", default=None, help="levelled bed (default: pour one)")
     d.add_argument("--save-bed", metavar="BED.npz", default=None, help="save the poured bed here")
     d.add_argument("--out", required=True, metavar="DIR", help="output directory")
@@ -122,6 +126,7 @@ def run_drag(args) -> int:
 
     from sandswim_core.errors import UserError
     from sim_node.dem.drag import SEGMENT_SIZE, drag_test, fit_rft, swim_eta
+    from sim_node.dem.swim import parse_overrides
 
     if not args.angles or min(args.angles) < 0 or max(args.angles) > 90:
         raise UserError(f"--angles {args.angles}: each must be in [0, 90] deg")
@@ -129,7 +134,9 @@ def run_drag(args) -> int:
         raise UserError("--angles: need at least 3 angles to fit the RFT law")
     if args.guard < 0:
         raise UserError(f"--guard {args.guard}: must be >= 0 m")
+    overrides = parse_overrides(args.dem_param)
     bed = _drag_bed(args.bed, args.save_bed)
+    bed.params = bed.params.replace(**overrides)
     kw = dict(speed=args.speed, depth=args.depth, travel=args.travel)
 
     def drag(angle, guard):
@@ -150,7 +157,7 @@ def run_drag(args) -> int:
         {"points": [pt.__dict__ for pt in points], "fit": fit, "speed": args.speed,
          "depth": args.depth, "guard": args.guard, "alone_broadside": alone.__dict__,
          "alone_broadside_force_n": broadside_n, "seed_broadside_force_n": SEED_BROADSIDE_N,
-         "rft_swim_eta": eta}, indent=2))
+         "rft_swim_eta": eta, "dem_params": overrides}, indent=2))
     _write_drag_preset(out / "dem-calibrated.yaml", fit, args)
     _plot_drag(out / "drag_fit.png", points, fit)
     print(f"C_S = {fit['C_S']:.3g} N/m, C_F = {fit['C_F']:.3g} N/m, C_L = {fit['C_L']:.3g} N/m, "

@@ -107,6 +107,19 @@ def contact_overrides(dem_cfg: dict) -> dict[str, float]:
     return out
 
 
+def parse_overrides(items) -> dict[str, float]:
+    """``["mu_pb=0.5", ...]`` (command-line NAME=VALUE items) as checked contact overrides."""
+    raw = {}
+    for item in items:
+        name, sep, value = item.partition("=")
+        if not sep:
+            raise UserError(f"{item!r}: expected NAME=VALUE, e.g. mu_pb=0.5")
+        raw[name.strip()] = value.strip()
+    out = contact_overrides({"params": raw})
+    DemParams().replace(**out)  # ranges
+    return out
+
+
 def _run_key(cfg: RunConfig, ct, cm, output_dt, t_end, coupling_steps, bed) -> str:
     h = hashlib.sha256()
     h.update(f"dem-robot-{MODEL_VERSION}".encode())
