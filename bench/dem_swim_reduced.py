@@ -44,6 +44,8 @@ def main(argv=None) -> int:
                          "between runs: --bed")
     ap.add_argument("--bed", default=None,
                     help="prepared bed to use (default OUT/bed.npz, made there if missing)")
+    ap.add_argument("--prepare-only", action="store_true",
+                    help="prepare the bed (--bed, or OUT/bed.npz) and stop: variants can then share it")
     ap.add_argument("--out", required=True)
     args = ap.parse_args(argv)
     if args.threads:
@@ -76,6 +78,9 @@ def main(argv=None) -> int:
     if not bed.exists():
         prepare_robot_bed(cfg, box, args.depth, pour_steps=args.pour_steps, out=bed)
     prep_s = time.perf_counter() - t0
+    if args.prepare_only:
+        print(f"bed {bed} ready ({prep_s:.0f} s)")
+        return 0
     dem_cfg = cfg.with_changes(medium={"model": "dem", "preset": "dem-plastic-6mm", "bed": str(bed)},
                                dem={"params": overrides})
     t0 = time.perf_counter()

@@ -69,6 +69,8 @@ def test_swim_eta_of_a_fit_follows_the_ratio_of_lateral_to_axial_drag():
     (["--angles", "0,90"], "need at least 3 angles"),
     (["--angles", "0,45,120"], "each must be in [0, 90] deg"),
     (["--guard", "-0.01"], "--guard -0.01: must be >= 0 m"),
+    (["--dem-param", "mu_x=1"], "not a contact parameter a run can change"),
+    (["--dem-param", "mu_pb=-1"], "mu_pb = -1.0: must be >= 0"),
 ])
 def test_drag_cli_refuses_bad_arguments_before_any_work(tmp_path, capsys, argv, message):
     assert main(["calibrate", "drag", *argv, "--out", str(tmp_path / "out")]) == 2
