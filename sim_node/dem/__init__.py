@@ -5,7 +5,8 @@ Public API: :class:`DemParams` (material/numerics), :class:`DemSystem` (the engi
 """
 from .params import DemParams, UnstableTimeStep
 from .engine import Body, DemSystem, BedFileError
-from .bed import standard_bed, packing_fraction
+from .analysis import packing_fraction
+from .bed import standard_bed
 
 __all__ = ["DemParams", "UnstableTimeStep", "DemSystem", "Body", "BedFileError",
            "standard_bed", "packing_fraction"]

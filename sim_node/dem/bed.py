@@ -69,13 +69,3 @@ def standard_bed(particles: int = STANDARD_PARTICLES, params: DemParams | None =
     pos[:, :2] += rng.uniform(-jitter, jitter, size=(len(pos), 2))
     box = (nx * a + BOX_MARGIN, ny * a + BOX_MARGIN)
     return pos, radii, p.replace(container=box)
-
-
-def packing_fraction(x: np.ndarray, rad: np.ndarray, lo, hi) -> float:
-    """Solid fraction of the spheres whose centres lie in the box [lo, hi] (approximate:
-    whole sphere volumes of the centres inside, so keep the box a few diameters from walls)."""
-    lo = np.asarray(lo)
-    hi = np.asarray(hi)
-    inside = np.all((x >= lo) & (x <= hi), axis=1)
-    vol = np.prod(hi - lo)
-    return float((4.0 / 3.0 * math.pi * rad[inside] ** 3).sum() / vol)
