@@ -42,19 +42,22 @@ class DragPoint:
 
 def drag_test(bed: DemSystem, psi_deg: float, speed: float = 0.25, depth: float = 0.04,
               travel: float = 0.04, size=SEGMENT_SIZE, surface: float | None = None,
-              guard: float = 0.0) -> DragPoint:
+              guard: float = 0.0, frozen_rotation: bool = False) -> DragPoint:
     """Drag the block through a copy of ``bed`` at ``psi_deg`` (deg) and ``speed`` (m/s).
 
     ``depth`` (m): block top below the surface; ``travel`` (m): drag distance, forces averaged
     over its second half; ``size`` (m): block length, width, height; ``guard`` (m): length of
-    the guard block at each end (0: none, see the module docstring). Forces per unit length of
-    the measured block, N/m.
+    the guard block at each end (0: none, see the module docstring); ``frozen_rotation``: the
+    spheres cannot rotate (the limit of infinite rolling resistance; a probe of whether their
+    rolling caps the drag). Forces per unit length of the measured block, N/m.
     """
     p = bed.params
     ids_x = bed.positions_by_id()
     rad = np.empty_like(bed.rad)
     rad[bed.ids] = bed.rad
     s = DemSystem(ids_x, rad, p, threads=bed.threads)
+    if frozen_rotation:
+        s.inv_i[:] = 0.0  # kept through re-sorts and carving, like every per-sphere array
     surface = s.surface_height(0.9) if surface is None else surface
     lx, ly = p.container
     psi = math.radians(psi_deg)

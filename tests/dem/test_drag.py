@@ -76,3 +76,20 @@ def test_drag_cli_refuses_bad_arguments_before_any_work(tmp_path, capsys, argv, 
     assert main(["calibrate", "drag", *argv, "--out", str(tmp_path / "out")]) == 2
     assert message in capsys.readouterr().err
     assert not (tmp_path / "out").exists()
+
+
+def test_sphere_rolling_caps_the_skin_drag(small_bed):
+    """Lengthwise, spheres at the block's faces roll: more body friction barely raises the drag.
+    With their rotation frozen they must slide, and the drag follows the body friction
+    (docs/dem.md, "Why our DEM swims at 0.53"; 0.71 and 0.76 N/m free, 2.7 N/m frozen)."""
+    kw = dict(SMALL_BLOCK, guard=0.015)
+    nominal = small_bed.params
+    try:
+        free_low = drag_test(small_bed, 0.0, **kw)
+        small_bed.params = nominal.replace(mu_pb=0.6)
+        free_high = drag_test(small_bed, 0.0, **kw)
+        frozen_high = drag_test(small_bed, 0.0, frozen_rotation=True, **kw)
+    finally:
+        small_bed.params = nominal
+    assert free_high.f_par < 1.5 * free_low.f_par, (free_low, free_high)
+    assert frozen_high.f_par > 2.0 * free_high.f_par, (free_high, frozen_high)
