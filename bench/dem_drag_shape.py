@@ -46,7 +46,9 @@ def main(argv=None) -> int:
 
     from sandswim_core.errors import UserError
     from sim_node.dem import DemParams, DemSystem, packing_fraction
-    from sim_node.dem.drag import SEGMENT_SIZE, drag_test
+    from sim_node.dem.drag import (DRAG_BED_BOX, DRAG_BED_DEPTH, SEGMENT_SIZE, drag_test,
+                                   lengthwise_to_broadside)
+    from sim_node.model import medium_from_preset
     from sim_node.dem.robot import level, pour_bed
     from sim_node.dem.swim import parse_overrides
 
@@ -58,9 +60,10 @@ def main(argv=None) -> int:
         bed = DemSystem.load(args.bed)
     else:
         nominal = DemParams()
-        bed = pour_bed((0.30, 0.24), 0.11, params=nominal.replace(mu_pp=args.pour_mu, mu_pw=args.pour_mu))
+        bed = pour_bed(DRAG_BED_BOX, DRAG_BED_DEPTH,
+                       params=nominal.replace(mu_pp=args.pour_mu, mu_pw=args.pour_mu))
         bed.run(30000, progress=True, desc="pour")
-        level(bed, 0.11)
+        level(bed, DRAG_BED_DEPTH)
         bed.run(5000, progress=True, desc="settle")
         bed.params = bed.params.replace(mu_pp=nominal.mu_pp, mu_pw=nominal.mu_pw)
         bed.run(2000, progress=True, desc="settle, preset friction")
@@ -76,7 +79,7 @@ def main(argv=None) -> int:
         "f_par_0_N_per_m": along.f_par, "f_perp_90_N_per_m": broad.f_perp,
         "ratio": along.f_par / broad.f_perp,
         "alone_broadside_N": alone.f_perp * SEGMENT_SIZE[0],
-        "reference_law_ratio": 16.5 / (34.4 * 1.93 / (1 + 1.93 ** 2) ** 0.5 + 16.5),
+        "reference_law_ratio": lengthwise_to_broadside(*medium_from_preset("plastic-6mm-reference").as_array()),
     }
     Path(args.out).write_text(json.dumps(result, indent=2))
     print(json.dumps(result, indent=2))

@@ -8,8 +8,6 @@ from pathlib import Path
 
 from ._common import finite_float, float_list
 
-DRAG_BED_BOX = (0.30, 0.24)  # m: default drag bed, x, y (guarded block broadside: 5 cm from the walls)
-DRAG_BED_DEPTH = 0.11        # m, after levelling
 SEED_BROADSIDE_N = 3.2       # N: the seed's drag of one motor-sized block, 4 cm deep, 0.25 m/s
 
 
@@ -125,7 +123,7 @@ def run_drag(args) -> int:
     from tqdm import tqdm
 
     from sandswim_core.errors import UserError
-    from sim_node.dem.drag import SEGMENT_SIZE, drag_test, fit_rft, swim_eta
+    from sim_node.dem.drag import SEGMENT_SIZE, drag_test, fit_rft, lengthwise_to_broadside, swim_eta
     from sim_node.dem.swim import parse_overrides
 
     if not args.angles or min(args.angles) < 0 or max(args.angles) > 90:
@@ -151,17 +149,19 @@ def run_drag(args) -> int:
     broadside_n = alone.f_perp * SEGMENT_SIZE[0]
     fit = fit_rft(points)
     eta = swim_eta(fit)
+    ratio = lengthwise_to_broadside(fit["C_S"], fit["C_F"], fit["C_L"], fit["cot_gamma0"])
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "drag.json").write_text(json.dumps(
         {"points": [pt.__dict__ for pt in points], "fit": fit, "speed": args.speed,
          "depth": args.depth, "guard": args.guard, "alone_broadside": alone.__dict__,
          "alone_broadside_force_n": broadside_n, "seed_broadside_force_n": SEED_BROADSIDE_N,
-         "rft_swim_eta": eta, "dem_params": overrides}, indent=2))
+         "rft_swim_eta": eta, "lengthwise_to_broadside": ratio, "dem_params": overrides},
+        indent=2))
     _write_drag_preset(out / "dem-calibrated.yaml", fit, args)
     _plot_drag(out / "drag_fit.png", points, fit)
     print(f"C_S = {fit['C_S']:.3g} N/m, C_F = {fit['C_F']:.3g} N/m, C_L = {fit['C_L']:.3g} N/m, "
-          f"cot_gamma0 = {fit['cot_gamma0']:.3g}; one block alone broadside {broadside_n:.3g} N "
+          f"cot_gamma0 = {fit['cot_gamma0']:.3g} (lengthwise / broadside {ratio:.2f}); one block alone broadside {broadside_n:.3g} N "
           f"(seed {SEED_BROADSIDE_N:g} N); the 7-segment robot in RFT with this fit swims at eta "
           f"{eta:.3g}; wrote {out}/")
     return 0
@@ -170,6 +170,7 @@ def run_drag(args) -> int:
 def _drag_bed(path, save_path):
     """The bed to drag through: loaded from ``path``, or poured, levelled and settled."""
     from sim_node.dem import DemSystem
+    from sim_node.dem.drag import DRAG_BED_BOX, DRAG_BED_DEPTH
     from sim_node.dem.robot import level, pour_bed
 
     if path:

@@ -29,6 +29,10 @@ import numpy as np
 from .engine import Body, DemSystem
 
 SEGMENT_SIZE = (0.48 / 7, 0.028, 0.054)  # m: one robot segment (CONTRACT §2)
+#: m: the default drag bed, x and y (the guarded block broadside stays 5 cm from the walls), and
+#: its depth after levelling
+DRAG_BED_BOX = (0.30, 0.24)
+DRAG_BED_DEPTH = 0.11
 #: m: least gap between the dragged blocks and a wall (refused below; the default beds leave more)
 WALL_GAP = 0.01
 
@@ -120,6 +124,13 @@ def fit_rft(points: list[DragPoint], cot_grid=None) -> dict:
             best = {"C_S": float(coef[0]), "C_F": float(coef[1]), "C_L": float(coef[2]),
                     "cot_gamma0": float(cg), "rms": rms}
     return best
+
+
+def lengthwise_to_broadside(cs, cf, cl, cot_g0) -> float:
+    """The RFT law's drag along the axis (psi = 0) over its drag across it (psi = 90 deg): the
+    shape of the law, which sets a swimmer's eta."""
+    fp, fl = rft_forces([0.5 * math.pi, 0.0], cs, cf, cl, cot_g0)
+    return float(fl[1] / fp[0])
 
 
 def swim_eta(fit: dict, cfg=None, cycles: int = 2) -> float:

@@ -5,7 +5,8 @@ import numpy as np
 import pytest
 
 from sandswim_ros.cli import main
-from sim_node.dem.drag import DragPoint, drag_test, fit_rft, rft_forces, rft_preset, swim_eta
+from sim_node.dem.drag import (DragPoint, drag_test, fit_rft, lengthwise_to_broadside, rft_forces,
+                               rft_preset, swim_eta)
 from sim_node.dem.robot import level, pour_bed
 
 
@@ -63,6 +64,8 @@ def test_swim_eta_of_a_fit_follows_the_ratio_of_lateral_to_axial_drag():
     assert swim_eta({**ref, "C_F": 8.0}) > eta_ref + 0.05
     assert swim_eta({**ref, "C_F": 40.0}) < eta_ref - 0.05
     assert swim_eta({**ref, "C_S": 2 * 34.4, "C_F": 2 * 16.5}) == pytest.approx(eta_ref, abs=1e-3)
+    # the law's shape: F_par(0) / F_perp(90) = C_F / (C_S sin(atan(cot g0)) + C_F)
+    assert lengthwise_to_broadside(34.4, 16.5, 0.0, 1.93) == pytest.approx(0.3507, abs=1e-4)
 
 
 @pytest.mark.parametrize("argv, message", [
