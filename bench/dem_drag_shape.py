@@ -46,10 +46,8 @@ def main(argv=None) -> int:
 
     from sandswim_core.errors import UserError
     from sim_node.dem import DemParams, DemSystem, packing_fraction
-    from sim_node.dem.drag import (DRAG_BED_BOX, DRAG_BED_DEPTH, SEGMENT_SIZE, drag_test,
-                                   lengthwise_to_broadside)
+    from sim_node.dem.drag import SEGMENT_SIZE, drag_test, lengthwise_to_broadside, pour_drag_bed
     from sim_node.model import medium_from_preset
-    from sim_node.dem.robot import level, pour_bed
     from sim_node.dem.swim import parse_overrides
 
     try:
@@ -60,11 +58,7 @@ def main(argv=None) -> int:
         bed = DemSystem.load(args.bed)
     else:
         nominal = DemParams()
-        bed = pour_bed(DRAG_BED_BOX, DRAG_BED_DEPTH,
-                       params=nominal.replace(mu_pp=args.pour_mu, mu_pw=args.pour_mu))
-        bed.run(30000, progress=True, desc="pour")
-        level(bed, DRAG_BED_DEPTH)
-        bed.run(5000, progress=True, desc="settle")
+        bed = pour_drag_bed(nominal.replace(mu_pp=args.pour_mu, mu_pw=args.pour_mu), progress=True)
         bed.params = bed.params.replace(mu_pp=nominal.mu_pp, mu_pw=nominal.mu_pw)
         bed.run(2000, progress=True, desc="settle, preset friction")
     bed.params = bed.params.replace(**overrides)

@@ -170,15 +170,11 @@ def run_drag(args) -> int:
 def _drag_bed(path, save_path):
     """The bed to drag through: loaded from ``path``, or poured, levelled and settled."""
     from sim_node.dem import DemSystem
-    from sim_node.dem.drag import DRAG_BED_BOX, DRAG_BED_DEPTH
-    from sim_node.dem.robot import level, pour_bed
+    from sim_node.dem.drag import pour_drag_bed
 
     if path:
         return DemSystem.load(path)
-    bed = pour_bed(DRAG_BED_BOX, DRAG_BED_DEPTH)
-    bed.run(30000, progress=True, desc="pour")
-    level(bed, DRAG_BED_DEPTH)
-    bed.run(5000, progress=True, desc="settle")
+    bed = pour_drag_bed(progress=True)
     if save_path:
         bed.save(save_path)
     return bed

@@ -37,6 +37,17 @@ DRAG_BED_DEPTH = 0.11
 WALL_GAP = 0.01
 
 
+def pour_drag_bed(params=None, progress: bool = False) -> DemSystem:
+    """The default drag bed: poured (30,000 steps), levelled at DRAG_BED_DEPTH, settled (5,000)."""
+    from .robot import level, pour_bed
+
+    bed = pour_bed(DRAG_BED_BOX, DRAG_BED_DEPTH, params=params)
+    bed.run(30000, progress=progress, desc="pour")
+    level(bed, DRAG_BED_DEPTH)
+    bed.run(5000, progress=progress, desc="settle")
+    return bed
+
+
 @dataclass
 class DragPoint:
     psi_deg: float
