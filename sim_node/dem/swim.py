@@ -91,7 +91,8 @@ CONTACT_OVERRIDES = ("k", "G_n", "mu_pp", "mu_pb", "mu_pw", "kt_ratio", "Gt_rati
 
 
 def contact_overrides(dem_cfg: dict) -> dict[str, float]:
-    """The ``params`` of the run config's ``dem`` section, checked (UserError names the key)."""
+    """The ``params`` of the run config's ``dem`` section, checked: names, numbers and ranges
+    (UserError names the key), before any bed is loaded."""
     raw = dem_cfg.get("params") or {}
     if not isinstance(raw, dict):
         raise UserError(f"dem.params = {raw!r}: must be a mapping such as {{mu_pb: 0.4}}")
@@ -104,6 +105,7 @@ def contact_overrides(dem_cfg: dict) -> dict[str, float]:
             out[key] = float(value)
         except (TypeError, ValueError):
             raise UserError(f"dem.params.{key} = {value!r}: must be a number") from None
+    DemParams().replace(**out)  # ranges
     return out
 
 
@@ -115,9 +117,7 @@ def parse_overrides(items) -> dict[str, float]:
         if not sep:
             raise UserError(f"{item!r}: expected NAME=VALUE, e.g. mu_pb=0.5")
         raw[name.strip()] = value.strip()
-    out = contact_overrides({"params": raw})
-    DemParams().replace(**out)  # ranges
-    return out
+    return contact_overrides({"params": raw})
 
 
 def _run_key(cfg: RunConfig, ct, cm, output_dt, t_end, coupling_steps, bed) -> str:
@@ -151,7 +151,6 @@ def simulate(cfg: RunConfig, commands_t, commands, effects=(), output_dt: float 
                         f"{', '.join(getattr(e, 'name', str(e)) for e in effects)})")
     dem_cfg = cfg.extra.get("dem") or {}
     overrides = contact_overrides(dem_cfg)
-    DemParams().replace(**overrides)  # out-of-range values refused before the bed is loaded
     if bed is None:
         bed = cfg.medium.extra.get("bed") or dem_cfg.get("bed")
     prepare = bool(dem_cfg.get("prepare", False))
