@@ -1,9 +1,16 @@
 """Run configuration (CONTRACT §5): the one schema, loaded and validated in one place.
 
-A run configuration is YAML with sections ``robot``, ``servo``, ``wave``, ``medium``, ``camera``.
-Unknown keys are allowed and kept (``RunConfig.extra`` and each section's ``extra``); known keys
-are type- and range-checked, and a bad one raises :class:`ConfigError` naming the key, its value
-and the allowed range, e.g. ``wave.frequency = -1.0: must be in (0, 20] Hz``.
+A run configuration is YAML with sections ``robot``, ``servo``, ``wave``, ``medium``, ``camera``
+(required, defaults merged in) and the optional ``sim`` and ``dem`` sections. Known keys are
+type- and range-checked, and a bad one raises :class:`ConfigError` naming the key, its value and
+the allowed range, e.g. ``wave.frequency = -1.0: must be in (0, 20] Hz``.
+
+The schema knows every key the code reads (:data:`OPTIONAL_KEYS` lists the optional ones such
+as ``camera.height``), so a misspelt key is an error naming the closest valid one
+(``wave.frequncy: unknown key; did you mean wave.frequency?``) instead of a run that silently
+uses the default. User annotations go under an ``extra:`` mapping or in keys starting with
+``x-`` (at any level); they are kept (``RunConfig.extra`` and each section's ``extra``) and
+travel with the config on ``/sandswim/run_config``.
 
 Every component reads its parameters from here, so a run is reproduced from its config file
 (the same YAML travels in every bag on ``/sandswim/run_config``).
@@ -11,6 +18,7 @@ Every component reads its parameters from here, so a run is reproduced from its 
 from __future__ import annotations
 
 import copy
+import difflib
 import math
 from dataclasses import dataclass, field, fields
 from pathlib import Path
@@ -64,6 +72,10 @@ class Spec:
 
     def check(self, key: str, value: Any) -> Any:
         """Return ``value`` converted to ``kind``, or raise ConfigError naming ``key``."""
+        if self.kind is bool:
+            if not isinstance(value, bool):
+                raise ConfigError(f"{key} = {value!r}: must be true or false")
+            return value
         if self.kind is str:
             if not isinstance(value, str):
                 raise ConfigError(f"{key} = {value!r}: must be a string, {self.describe()}")
@@ -115,8 +127,36 @@ def _section(cls, key: str, raw: Any, specs: Mapping[str, Spec], **nested) -> An
             values[name] = nested[name](path, raw[name])
         else:
             values[name] = specs[name].check(path, raw[name])
-    values["extra"] = {k: v for k, v in raw.items() if k not in names}
+    optional = OPTIONAL_KEYS.get(key.split("[", 1)[0], {})
+    extra = {}
+    for k, v in raw.items():
+        if k in names:
+            continue
+        path = f"{key}.{k}"
+        if k in optional:
+            extra[k] = v if optional[k] is None else optional[k].check(path, v)
+        else:
+            check_annotation(key, k, sorted(names | set(optional)))
+            extra[k] = v
+    values["extra"] = extra
     return cls(**values)
+
+
+def is_annotation(key: Any) -> bool:
+    """User annotations the schema does not check: ``extra`` and keys starting with ``x-``."""
+    return isinstance(key, str) and (key == "extra" or key.startswith("x-"))
+
+
+def check_annotation(section: str, key: Any, valid: list[str]) -> None:
+    """Raise ConfigError for ``key`` in ``section`` unless it is an annotation (see module doc)."""
+    if is_annotation(key):
+        return
+    where = f"{section}.{key}" if section else str(key)
+    close = difflib.get_close_matches(str(key), valid, n=1, cutoff=0.5)
+    hint = (f"did you mean {section + '.' if section else ''}{close[0]}?" if close
+            else f"valid keys: {', '.join(valid)}")
+    raise ConfigError(f"{where}: unknown key; {hint} (annotations go under 'extra:' or in keys "
+                      "starting with 'x-')")
 
 
 # --------------------------------------------------------------------------------------------
@@ -271,6 +311,27 @@ WAVE_SPECS = {
 MEDIUM_SPECS = {"model": Spec(str, choices=("rft", "dem")), "preset": Spec(str)}
 CAMERA_SPECS = {"fps": _num(0, 10000, "frames/s", open_lo=True)}
 
+#: Optional keys of each section that some component reads, with their check (None: the
+#: component that reads the key checks it, naming it, e.g. ``sim.fine_segments`` in
+#: sim_node/model.py). A key in no list and not an annotation is refused.
+OPTIONAL_KEYS: dict[str, dict[str, Spec | None]] = {
+    "robot": {"marker_diameter": _num(0, 1, "m (the simulated marker balls)", open_lo=True),
+              "mast_diameter": _num(0, 1, "m (the simulated masts)", open_lo=True)},
+    "servo": {"counters": None,        # servo_bridge/cd4017.py: CD4017 counters on the board
+              "gap_us": None},         # servo_bridge/cd4017.py: gap between pulses (us)
+    "servo.calibration": {},
+    "camera": {"height": _num(0, 20, "m (simulated camera above the surface)", open_lo=True)},
+    "medium": {"bed": Spec(str)},      # sim_node/dem/swim.py: prepared DEM bed (.npz)
+    "sim": {"fine_segments": None},    # sim_node/model.py: the fine RFT body
+    "dem": {"params": None,            # sim_node/dem/swim.py: contact constants of the run
+            "bed": Spec(str), "prepare": Spec(bool)},
+    # written by `sandswim sim-run` into the recorded config: how the run was simulated
+    "sim_run": {"physics": None, "effects": None},
+}
+#: Required sections (defaults merged in) and optional ones (checked by :data:`OPTIONAL_KEYS`).
+SECTIONS = ("robot", "servo", "wave", "medium", "camera")
+OPTIONAL_SECTIONS = ("sim", "dem", "sim_run")
+
 
 def available_presets() -> list[str]:
     """Names of the medium presets shipped in sandswim_core/presets."""
@@ -348,8 +409,28 @@ def from_mapping(raw: Any, merge_defaults: bool = True) -> RunConfig:
         raise ConfigError(f"wave.motors = {wave.motors}: must be robot.segments - 1 = "
                           f"{robot.segments - 1} (one joint between each pair of segments)")
     load_preset(medium.preset)  # raises a ConfigError naming the key if unknown
-    extra = {k: v for k, v in merged.items() if k not in ("robot", "servo", "wave", "medium", "camera")}
+    extra = {k: v for k, v in merged.items() if k not in SECTIONS}
+    for sec, value in extra.items():
+        if sec in OPTIONAL_SECTIONS:
+            _optional_section(sec, value)
+        else:
+            check_annotation("", sec, list(SECTIONS + OPTIONAL_SECTIONS))
     return RunConfig(robot, servo, wave, medium, camera, extra=extra, raw=merged)
+
+
+def _optional_section(name: str, raw: Any) -> None:
+    """Check the keys (and those with a Spec, the values) of an optional section."""
+    if raw is None:
+        return
+    if not isinstance(raw, Mapping):
+        raise ConfigError(f"{name} = {raw!r}: must be a mapping of keys to values")
+    known = OPTIONAL_KEYS[name]
+    for k, v in raw.items():
+        if k in known:
+            if known[k] is not None:
+                known[k].check(f"{name}.{k}", v)
+        else:
+            check_annotation(name, k, sorted(known))
 
 
 def parse_yaml(text: str, source: str = "<string>") -> RunConfig:
@@ -370,9 +451,11 @@ def load_config(path: str | Path | None = None) -> RunConfig:
         return from_mapping({})
     p = Path(path)
     try:
-        text = p.read_text()
+        text = p.read_bytes().decode("utf-8")
     except OSError as exc:
         raise ConfigError(f"cannot read run configuration {p}: {exc.strerror or exc}") from None
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{p}: not a YAML text file (byte {exc.start} is not UTF-8 text)") from None
     return parse_yaml(text, source=str(p))
 
 

@@ -7,7 +7,9 @@ from sandswim_core.config import DEFAULT_CONFIG_YAML, available_presets, load_co
 def register(sub) -> None:
     p = sub.add_parser("config", help="show the default run configuration or validate a file",
                        description="Validate a run configuration (CONTRACT §5) or print the "
-                                   "embedded default. Unknown keys are allowed and kept.")
+                                   "embedded default. A misspelt key is refused, naming the closest "
+                                   "valid one; annotations go under `extra:` or in keys starting "
+                                   "with `x-`.")
     p.add_argument("file", nargs="?", help="YAML file to validate (prints the merged result)")
     p.add_argument("--show-default", action="store_true", help="print the embedded default")
     p.add_argument("--presets", action="store_true", help="list the medium presets")

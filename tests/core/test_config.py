@@ -17,13 +17,13 @@ def test_default_is_the_contract_robot():
     assert load_preset("plastic-6mm-reference")["C_S"] == 34.4
 
 
-def test_partial_file_overrides_defaults_and_keeps_unknown_keys(tmp_path):
+def test_partial_file_overrides_defaults_and_keeps_annotations(tmp_path):
     p = tmp_path / "run.yaml"
-    p.write_text("wave: {frequency: 0.5, note: hello}\nlab: {operator: ada}\n")
+    p.write_text("wave: {frequency: 0.5, x-note: hello}\nextra: {operator: ada}\n")
     cfg = load_config(p)
     assert cfg.wave.frequency == 0.5 and cfg.wave.amplitude == 1.15
-    assert cfg.wave.extra == {"note": "hello"}
-    assert cfg.extra == {"lab": {"operator": "ada"}}
+    assert cfg.wave.extra == {"x-note": "hello"}
+    assert cfg.extra == {"extra": {"operator": "ada"}}
     again = parse_yaml(cfg.to_yaml())
     assert again.wave == cfg.wave and again.extra == cfg.extra
 
@@ -81,3 +81,42 @@ def test_missing_file_and_non_mapping():
 
 def test_embedded_default_yaml_is_valid():
     assert parse_yaml(DEFAULT_CONFIG_YAML).wave.amplitude == 1.15
+
+
+def test_misspelt_key_is_refused_naming_the_closest_valid_key(tmp_path):
+    p = tmp_path / "run.yaml"
+    p.write_text("wave: {frequncy: 3}\n")
+    with pytest.raises(ConfigError) as e:
+        load_config(p)
+    msg = str(e.value)
+    assert "wave.frequncy: unknown key; did you mean wave.frequency?" in msg and "\n" not in msg
+    with pytest.raises(ConfigError, match=r"camera\.hieght: unknown key; did you mean camera\.height"):
+        from_mapping({"camera": {"hieght": 1.2}})
+    with pytest.raises(ConfigError, match=r"sim\.fine_segmnts: .*did you mean sim\.fine_segments"):
+        from_mapping({"sim": {"fine_segmnts": 49}})
+    with pytest.raises(ConfigError, match=r"^wav: unknown key; did you mean wave\?"):
+        from_mapping({"wav": {"frequency": 2}})
+
+
+def test_every_key_the_code_reads_is_known_and_annotations_are_kept():
+    cfg = from_mapping({"camera": {"height": 1.5}, "sim": {"fine_segments": 49},
+                        "servo": {"counters": 2, "gap_us": 50},
+                        "robot": {"marker_diameter": 0.02, "mast_diameter": 0.004},
+                        "medium": {"bed": "bed.npz"}, "dem": {"params": {"mu_pb": 0.4}},
+                        "wave": {"x-note": "tried on Tuesday"},
+                        "extra": {"operator": "ada"}, "x-lab": "B12"})
+    assert cfg.camera.extra == {"height": 1.5} and cfg.servo.extra["counters"] == 2
+    assert cfg.wave.extra == {"x-note": "tried on Tuesday"}
+    assert cfg.extra["extra"] == {"operator": "ada"} and cfg.extra["x-lab"] == "B12"
+    with pytest.raises(ConfigError, match=r"camera\.height = -1.0: must be in \(0, 20\]"):
+        from_mapping({"camera": {"height": -1.0}})
+
+
+@pytest.mark.parametrize("data", [b"\x89PNG\r\n\x1a\n\x00\x00\xff\xfe", b"\xff" * 64,
+                                  b"wave: {frequency: 1}\x00\x01", b"\x00"])
+def test_binary_config_file_gives_one_line_error(tmp_path, data):
+    p = tmp_path / "run.yaml"
+    p.write_bytes(data)
+    with pytest.raises(ConfigError) as e:
+        load_config(p)
+    assert "\n" not in str(e.value) and str(p) in str(e.value)
