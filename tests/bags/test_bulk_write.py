@@ -15,7 +15,7 @@ import pytest
 from sandswim_ros import topics as T
 from sandswim_ros.bag import BagReader, BagWriter
 from sandswim_ros.bag.errors import BagError
-from sandswim_ros.cli import sim_run as S
+from sandswim_ros import sim_bag as S
 
 NAMES = T.joint_names(6)
 

@@ -12,7 +12,7 @@ from rclpy.serialization import serialize_message  # noqa: E402
 
 from sandswim_ros import msgconv  # noqa: E402
 from sandswim_ros.bag.schema import exact_cdr  # noqa: E402
-from sandswim_ros.cli import sim_run as S  # noqa: E402
+from sandswim_ros import sim_bag as S  # noqa: E402
 
 NAMES = [f"joint_{i}" for i in range(1, 7)]
 STAMPS = np.array([0, 20_000_000, 1_234_567_891, 59_999_999_999])
@@ -81,3 +81,36 @@ def test_point_clock_poses():
         ps.header.frame_id = "container"
         ps.pose = _pose(xy[k, 0], xy[k, 1], h[k])
         assert stamped[k] == _rclpy(ps, "geometry_msgs/msg/PoseStamped")
+
+
+def test_tf_and_camera_info_match_rosbags():
+    """tf2_msgs has no wheel: the TFMessage layout is checked against rosbags' Jazzy type, field
+    by field, and re-encoded by rosbags to the same bytes."""
+    from rosbags.typesys import Stores, get_typestore
+
+    from sandswim_core.config import default_config
+    from sandswim_ros import scene
+    from sim_node.render import Camera
+
+    ts = get_typestore(Stores.ROS2_JAZZY)
+    cfg = default_config()
+    rng = np.random.default_rng(3)
+    pose = np.concatenate([rng.uniform(0, 1, (STAMPS.size, 7, 2)),
+                           rng.uniform(-3, 3, (STAMPS.size, 7, 1))], axis=-1)
+    tfs = scene.robot_transforms(pose, cfg.robot)
+    lay = S.tf_layout([(p, c) for p, c, _, _ in tfs])
+    rows = lay.fill(STAMPS, **S.tf_cols(tfs))
+    for k, ns in enumerate(STAMPS):
+        msg = ts.deserialize_cdr(rows[k], "tf2_msgs/msg/TFMessage")
+        assert bytes(ts.serialize_cdr(msg, "tf2_msgs/msg/TFMessage")) == rows[k]
+        for (parent, child, trans, quat), tf in zip(tfs, msg.transforms):
+            assert (tf.header.frame_id, tf.child_frame_id) == (parent, child)
+            assert tf.header.stamp.sec * 10**9 + tf.header.stamp.nanosec == ns
+            t, q = tf.transform.translation, tf.transform.rotation
+            assert [t.x, t.y, t.z, q.x, q.y, q.z, q.w] == [*trans[k], *quat[k]]
+    cam = Camera.default_for(cfg)
+    infos = S.stamped_copies(S.camera_info_cdr(cam), STAMPS)
+    for k, ns in enumerate(STAMPS):
+        info = ts.deserialize_cdr(infos[k].tobytes(), "sensor_msgs/msg/CameraInfo")
+        assert info.header.stamp.sec * 10**9 + info.header.stamp.nanosec == ns
+        assert np.allclose(np.asarray(info.k).reshape(3, 3), cam.camera_matrix)
