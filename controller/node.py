@@ -6,8 +6,10 @@ the first frame (``t0 + k*20 ms``), whatever the scheduling jitter of the timer 
 callback publishes every frame that has come due (frames skipped after a stall of over a second
 are counted in ``/diagnostics``).
 
-Parameters (ranges enforced by rclpy): ``frequency`` Hz, ``amplitude`` rad, ``periods``,
-``ramp_cycles``, ``allow_saturation``. Changing ``frequency`` or ``amplitude`` while running keeps
+Parameters (ranges enforced by rclpy; ``--ros-args -p frequency:=0.5`` or ``--params-file``
+set them at start, over the run configuration): ``frequency`` Hz, ``amplitude`` rad,
+``allow_saturation``; read-only start-up ones ``periods`` (waves on the body) and
+``ramp_cycles`` (cycles). The topic name is relative (a namespace moves it). Changing ``frequency`` or ``amplitude`` while running keeps
 the phase continuous and ramps the amplitude (no angle jump); an unsafe value is rejected with
 the reason. Services (``std_srvs/Trigger``): ``~/start``, ``~/pause``, ``~/resume``, ``~/stop``.
 """
@@ -32,7 +34,7 @@ from sandswim_core.errors import SafetyError
 from sandswim_core.realtime import set_realtime
 from sandswim_ros.msgconv import joint_state
 from sandswim_ros.node_util import OK, WARN, Diagnostics, declare_ranged
-from sandswim_ros.topics import JOINT_COMMANDS, joint_names, qos_for
+from sandswim_ros.topics import JOINT_COMMANDS, joint_names, qos_for, relative
 
 #: Frames a late timer callback may publish at once (1 s); beyond that it skips ahead.
 MAX_CATCH_UP = 50
@@ -45,18 +47,28 @@ class ControllerNode(Node):
                  wait_for_subscribers: int = 0, max_frames: int | None = None,
                  realtime_priority: int = 0, **kwargs):
         super().__init__("controller", **kwargs)
-        self.cfg = cfg
         w = cfg.wave
         self._p_freq = declare_ranged(self, "frequency", w.frequency, 1e-3, 20.0, "wave frequency f (Hz)")
         self._p_amp = declare_ranged(self, "amplitude", w.amplitude, 0.0, math.pi / 2,
                                      "joint amplitude beta0 (rad)")
-        declare_ranged(self, "allow_saturation", allow_saturation,
-                       description="allow peak joint speed above the servo's rated speed")
+        p_periods = declare_ranged(self, "periods", float(w.periods), 1e-3, 10.0,
+                                   "waves on the body xi (start-up only)", read_only=True)
+        p_ramp = declare_ranged(self, "ramp_cycles", float(w.ramp_cycles), 0.0, 100.0,
+                                "amplitude ramp at start (cycles; start-up only)", read_only=True)
+        allow_saturation = declare_ranged(
+            self, "allow_saturation", allow_saturation,
+            description="allow peak joint speed above the servo's rated speed").value
+        # --ros-args -p / --params-file values override the run configuration's
+        cfg = cfg.with_changes(wave={"frequency": self._p_freq.value, "amplitude": self._p_amp.value,
+                                     "periods": p_periods.value, "ramp_cycles": p_ramp.value})
+        self.cfg = cfg
+        w = cfg.wave
         check_wave(w, cfg.servo, allow_saturation)
         self.gen = WaveGenerator(w.motors, w.periods, w.frequency, w.amplitude, w.ramp_cycles,
                                  limits=joint_limits(cfg.servo))
         self.names = joint_names(w.motors)
-        self.pub = self.create_publisher(JointState, JOINT_COMMANDS, qos_for(JOINT_COMMANDS))
+        self.pub = self.create_publisher(JointState, relative(JOINT_COMMANDS),
+                                         qos_for(JOINT_COMMANDS))
         self.diag = Diagnostics(self, "sandswim: controller")
         self._autostart = autostart
         self._wait_for = wait_for_subscribers

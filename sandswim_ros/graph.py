@@ -114,18 +114,19 @@ class Graph:
                     pass
 
 
-def publish_run_config(config_yaml: str, context=None):
-    """A node that publishes ``config_yaml`` on /sandswim/run_config (transient-local, once).
+def publish_run_config(config_yaml: str, context=None, namespace: str = ""):
+    """A node that publishes ``config_yaml`` on /sandswim/run_config (transient-local, once),
+    in ``namespace`` (e.g. ``robot1``: ``/robot1/sandswim/run_config``).
 
     Returns the node; keep it alive (spinning not needed) so late joiners get the message.
     """
     from rclpy.node import Node
     from std_msgs.msg import String
 
-    from .topics import RUN_CONFIG, qos_for
+    from .topics import RUN_CONFIG, qos_for, relative
 
-    node = Node("run_config", context=context)
-    pub = node.create_publisher(String, RUN_CONFIG, qos_for(RUN_CONFIG))
+    node = Node("run_config", namespace=namespace or None, context=context)
+    pub = node.create_publisher(String, relative(RUN_CONFIG), qos_for(RUN_CONFIG))
     pub.publish(String(data=config_yaml))
     node._sandswim_keep = pub  # noqa: SLF001 - the publisher must outlive this function
     return node

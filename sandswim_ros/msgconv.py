@@ -136,3 +136,37 @@ def compressed_image_array(msg) -> np.ndarray:
     if img is None:
         raise ValueError("undecodable compressed image")
     return img
+
+
+def camera_info_msg(camera, stamp_ns: int = 0):
+    """``sensor_msgs/CameraInfo`` of a pinhole camera (:func:`sandswim_ros.scene.camera_info_fields`)."""
+    from sensor_msgs.msg import CameraInfo
+
+    from .scene import CAMERA, camera_info_fields
+
+    msg = CameraInfo(**camera_info_fields(camera))
+    msg.header.stamp = ns_to_stamp(stamp_ns)
+    msg.header.frame_id = CAMERA
+    return msg
+
+
+def tf_message(transforms, stamp_ns: int, index: int = 0):
+    """``tf2_msgs/TFMessage`` of sample ``index`` of ``scene.robot_transforms``-style output
+    ``[(parent, child, translation (T, 3), rotation (T, 4) xyzw), ...]`` (needs tf2_msgs)."""
+    from geometry_msgs.msg import TransformStamped
+    from tf2_msgs.msg import TFMessage
+
+    stamp = ns_to_stamp(stamp_ns)
+    out = []
+    for parent, child, trans, quat in transforms:
+        tf = TransformStamped()
+        tf.header.stamp = stamp
+        tf.header.frame_id = parent
+        tf.child_frame_id = child
+        t, q = trans[index], quat[index]
+        tf.transform.translation.x, tf.transform.translation.y, tf.transform.translation.z = (
+            float(t[0]), float(t[1]), float(t[2]))
+        (tf.transform.rotation.x, tf.transform.rotation.y, tf.transform.rotation.z,
+         tf.transform.rotation.w) = (float(v) for v in q)
+        out.append(tf)
+    return TFMessage(transforms=out)

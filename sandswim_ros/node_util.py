@@ -5,17 +5,51 @@ import signal
 import threading
 from typing import Iterable
 
-from .topics import DIAGNOSTICS, qos_for
+from .topics import DIAGNOSTICS, qos_for, relative
 
 OK, WARN, ERROR, STALE = 0, 1, 2, 3
 
+#: The standard ROS arguments of this process (``--ros-args ...`` from the command line, see
+#: :func:`split_ros_args`); :func:`init_ros` hands them to ``rclpy.init``.
+ROS_ARGS: list[str] = []
+
+
+def split_ros_args(argv: list[str]) -> tuple[list[str], list[str]]:
+    """``argv`` -> (the program's own arguments, the ROS arguments).
+
+    The ROS part is every ``--ros-args ... [--]`` block (remaps ``-r``, ``-p``,
+    ``--params-file``, ``--log-level``, ...), as rcl parses it; what follows a closing ``--``
+    belongs to the program again. Pure string work, so ``sandswim --help`` needs no rclpy.
+    """
+    own: list[str] = []
+    ros: list[str] = []
+    inside = False
+    for arg in argv:
+        if arg == "--ros-args":
+            inside = True
+            ros.append(arg)
+        elif inside and arg == "--":
+            inside = False
+            ros.append(arg)
+        elif inside:
+            ros.append(arg)
+        else:
+            own.append(arg)
+    if inside:
+        ros.append("--")
+    return own, ros
+
 
 def declare_ranged(node, name: str, default, lo=None, hi=None, description: str = "",
-                   step: float = 0.0):
-    """Declare a parameter with a descriptor and (for numbers) a range rclpy enforces."""
+                   step: float = 0.0, read_only: bool = False):
+    """Declare a parameter with a descriptor and (for numbers) a range rclpy enforces.
+
+    ``description`` should give the unit; ``read_only``: a start-up parameter (``-p`` and
+    ``--params-file`` set it, ``ros2 param set`` is refused by rclpy, naming it read-only).
+    """
     from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 
-    desc = ParameterDescriptor(description=description)
+    desc = ParameterDescriptor(description=description, read_only=read_only)
     if isinstance(default, bool):
         pass
     elif isinstance(default, int) and lo is not None:
@@ -35,7 +69,8 @@ class Diagnostics:
         self._node = node
         self._name = name
         self._hw = hardware_id
-        self._pub = node.create_publisher(DiagnosticArray, DIAGNOSTICS, qos_for(DIAGNOSTICS))
+        self._pub = node.create_publisher(DiagnosticArray, relative(DIAGNOSTICS),
+                                         qos_for(DIAGNOSTICS))
 
     def update(self, level: int, message: str, **values) -> None:
         from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -61,7 +96,8 @@ def init_ros(context=None) -> None:
     import rclpy
     from rclpy.signals import SignalHandlerOptions
 
-    rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
+    rclpy.init(args=["sandswim", *ROS_ARGS], context=context,
+               signal_handler_options=SignalHandlerOptions.NO)
 
 
 #: How often the spin loop of :func:`run_nodes` looks for a stop request (s).

@@ -2,12 +2,10 @@
 
 Each test run picks its own ``ROS_DOMAIN_ID`` (from the process id) and restricts discovery to
 localhost, so parallel runs on one machine never see each other; each test gets a private
-``rclpy.context.Context``. Fast DDS shared-memory files left by crashed processes of *this* run
-are removed at the end (never other users' files).
+``rclpy.context.Context``.
 """
 from __future__ import annotations
 
-import glob
 import os
 import time
 from typing import Callable
@@ -62,34 +60,3 @@ def spin_until(executor, condition: Callable[[], bool], timeout: float) -> bool:
 def wait_for_subscribers(publisher, executor, count: int = 1, timeout: float = 10.0) -> bool:
     """Wait until ``publisher`` has ``count`` matched subscriptions (so nothing is lost)."""
     return spin_until(executor, lambda: publisher.get_subscription_count() >= count, timeout)
-
-
-def wait_for_publishers(subscription_node, topic: str, executor, count: int = 1,
-                        timeout: float = 10.0) -> bool:
-    return spin_until(executor, lambda: subscription_node.count_publishers(topic) >= count, timeout)
-
-
-def clean_own_shm(pids: list[int]) -> None:
-    """Remove Fast DDS shared-memory port files whose owner processes (``pids``) are gone."""
-    for path in glob.glob("/dev/shm/fastrtps_*"):
-        try:
-            owner = os.stat(path).st_uid
-        except OSError:
-            continue
-        if owner != os.getuid():
-            continue
-        # Fast DDS names files by port, not pid: only remove files not locked by a live process
-        # when every process of ours that could hold them has exited.
-        if pids and all(not _alive(p) for p in pids) and path.endswith("_el"):
-            try:
-                os.unlink(path)
-            except OSError:
-                pass
-
-
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except OSError:
-        return False
-    return True

@@ -1,5 +1,10 @@
 """Topic names, message types and QoS of CONTRACT §3: the one place they are defined.
 
+The names are written absolute, as they appear at the root of the graph and in bags. Nodes
+create their publishers and subscriptions with :func:`relative` names, so that a namespace
+(``--ros-args -r __ns:=/robot1``, ``sandswim run --namespace robot1``) moves a whole graph
+(CONTRACT §3): in ``/robot1`` the controller publishes ``/robot1/joint_commands``.
+
 Message classes are imported lazily (``msg_class``) so that code that only needs names (e.g. the
 bag reader working on raw CDR) does not load rclpy.
 """
@@ -21,6 +26,9 @@ CLOCK = "/clock"
 SIM_SEGMENT_POSES = "/sim/segment_poses"
 SIM_JOINT_TORQUES = "/sim/joint_torques"
 SIM_BODY_POSE = "/sim/body_pose"
+TF = "/tf"
+TF_STATIC = "/tf_static"
+CAMERA_INFO = "/camera/camera_info"
 
 
 @dataclass(frozen=True)
@@ -37,6 +45,8 @@ RELIABLE = QosSpec()
 SENSOR_DATA = QosSpec(reliability="best_effort", depth=5)
 #: Latched: late joiners get the last message (run config).
 LATCHED = QosSpec(durability="transient_local", depth=1)
+#: /tf_static as tf2's static broadcaster offers it: reliable, transient-local, depth 1.
+TF_STATIC_QOS = QosSpec(durability="transient_local", depth=1)
 
 
 @dataclass(frozen=True)
@@ -68,7 +78,18 @@ TOPICS: dict[str, Topic] = {t.name: t for t in [
           "simulator ground truth: joint torques (N m) in effort"),
     Topic(SIM_BODY_POSE, "geometry_msgs/msg/PoseStamped", RELIABLE,
           "simulator ground truth: body position (centroid) and mean heading"),
+    Topic(TF, "tf2_msgs/msg/TFMessage", QosSpec(depth=100),
+          "simulator: container -> body -> segment_1..N, marker_head/marker_tail"),
+    Topic(TF_STATIC, "tf2_msgs/msg/TFMessage", TF_STATIC_QOS,
+          "simulator: container -> camera (fixed)"),
+    Topic(CAMERA_INFO, "sensor_msgs/msg/CameraInfo", SENSOR_DATA,
+          "camera intrinsics and distortion of the image topics"),
 ]}
+
+
+def relative(name: str) -> str:
+    """The name a node uses for contract topic ``name``: relative, so a namespace moves it."""
+    return name.lstrip("/")
 
 
 def msg_class(type_name: str):

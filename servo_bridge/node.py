@@ -12,10 +12,13 @@ clamped joints (with the joint and the requested angle), stale commands (host fa
 or a tripped MCU watchdog; OK otherwise. Values: link, frames_per_s, crc_errors,
 last_reply_age_s, and the MCU counters.
 
-Parameters (read at start): ``port`` (device or symlink), ``baud``, ``failsafe``
-(hold|neutral|limp, host side, after ``stale_after_s`` s without a command), ``watchdog_ms`` and
-``mcu_failsafe`` (sent to the MCU), ``reply_timeout_s``, ``reconnect_s``,
-``realtime_priority`` (SCHED_FIFO for the heartbeat thread), ``lock_lead_us`` (the heartbeat
+Topic names are relative (a namespace moves them). Parameters, each with a descriptor (unit,
+range); read-only start-up ones: ``port`` (device or symlink), ``baud``, ``watchdog_ms`` and
+``mcu_failsafe`` (sent to the MCU when the link comes up), ``reconnect_s``,
+``realtime_priority`` (SCHED_FIFO for the heartbeat thread), ``publish_joint_states``;
+changeable at run time (``ros2 param set``, validated and applied by a callback):
+``failsafe`` (hold|neutral|limp, host side, after ``stale_after_s`` s without a command),
+``stale_after_s``, ``reply_timeout_s``, ``lock_lead_us`` (the heartbeat
 slews its phase so each frame leaves this long after its command arrived: a small, constant
 command latency instead of a random 0..20 ms one; 0 = free-running). On a loaded machine the period stays
 within a fraction of a millisecond only if every thread that can hold the GIL is real-time too
@@ -36,7 +39,8 @@ from std_msgs.msg import UInt16MultiArray
 from sandswim_core.config import RunConfig
 from sandswim_ros.msgconv import joint_positions, joint_state, uint16_array
 from sandswim_ros.node_util import ERROR, OK, WARN, Diagnostics, declare_ranged
-from sandswim_ros.topics import JOINT_COMMANDS, JOINT_STATES, SERVO_FRAMES, joint_names, qos_for
+from sandswim_ros.topics import (JOINT_COMMANDS, JOINT_STATES, SERVO_FRAMES, joint_names, qos_for,
+                                 relative)
 from servo_bridge.bridge import Heartbeat, ServoBridge, TickResult
 from servo_bridge.calibration import ServoCalibration
 from servo_bridge.cd4017 import layout_from_config
@@ -55,28 +59,40 @@ class ServoBridgeNode(Node):
                  reconnect_s: float = 0.5, realtime_priority: int = 0, lock_lead_us: int = 3000,
                  publish_joint_states: bool = True, **kwargs):
         super().__init__("servo_bridge", **kwargs)
+        ro = {"read_only": True}
         p = {
-            "port": self.declare_parameter("port", port).value,
-            "baud": declare_ranged(self, "baud", int(baud), 1200, 4_000_000, "serial baud rate").value,
-            "failsafe": self.declare_parameter("failsafe", failsafe).value,
+            "port": declare_ranged(self, "port", str(port), description="serial device of the "
+                                   "microcontroller (path or symlink; start-up only)", **ro).value,
+            "baud": declare_ranged(self, "baud", int(baud), 1200, 4_000_000,
+                                   "serial baud rate (bit/s; start-up only)", **ro).value,
+            "failsafe": declare_ranged(self, "failsafe", str(failsafe), description=(
+                "host fail-safe after stale_after_s without a command: hold | neutral | limp"
+                )).value,
             "stale_after_s": declare_ranged(self, "stale_after_s", float(stale_after_s), 0.02, 60.0,
                                             "host fail-safe after this long without a command (s)").value,
             "watchdog_ms": declare_ranged(self, "watchdog_ms", int(watchdog_ms), 20, 60000,
-                                          "MCU fail-safe after this long without a frame (ms)").value,
-            "mcu_failsafe": self.declare_parameter("mcu_failsafe", mcu_failsafe).value,
+                                          "MCU fail-safe after this long without a frame (ms; sent "
+                                          "to the MCU at start-up only)", **ro).value,
+            "mcu_failsafe": declare_ranged(self, "mcu_failsafe", str(mcu_failsafe), description=(
+                "MCU fail-safe when its watchdog trips: hold | neutral | limp (sent to the MCU at "
+                "start-up only)"), **ro).value,
             "reply_timeout_s": declare_ranged(self, "reply_timeout_s", float(reply_timeout_s), 0.02,
                                               60.0, "link ERROR when the MCU is silent this long (s)").value,
             "reconnect_s": declare_ranged(self, "reconnect_s", float(reconnect_s), 0.01, 60.0,
-                                          "retry interval while the port is gone (s)").value,
+                                          "retry interval while the port is gone (s; start-up only)",
+                                          **ro).value,
             "realtime_priority": declare_ranged(
                 self, "realtime_priority", int(realtime_priority), 0, 99,
-                "SCHED_FIFO priority of the heartbeat thread (0 = normal; needs CAP_SYS_NICE)").value,
+                "SCHED_FIFO priority of the heartbeat thread (0 = normal; needs CAP_SYS_NICE; "
+                "start-up only)", **ro).value,
             "lock_lead_us": declare_ranged(
                 self, "lock_lead_us", int(lock_lead_us), 0, 15000,
                 "phase-lock the heartbeat to send each frame this long (us) after its command "
                 "arrives; 0 = free-running").value,
-            "publish_joint_states": self.declare_parameter(
-                "publish_joint_states", bool(publish_joint_states)).value,
+            "publish_joint_states": declare_ranged(
+                self, "publish_joint_states", bool(publish_joint_states),
+                description="publish joint_states (false when a simulated robot behind the "
+                            "serial link publishes them; start-up only)", **ro).value,
         }
         for key in ("failsafe", "mcu_failsafe"):
             Failsafe.parse(p[key])          # ValueError naming the allowed values
@@ -88,12 +104,16 @@ class ServoBridgeNode(Node):
                                   failsafe=p["failsafe"], stale_after_s=p["stale_after_s"],
                                   watchdog_ms=p["watchdog_ms"], mcu_failsafe=p["mcu_failsafe"],
                                   reply_timeout_s=p["reply_timeout_s"])
-        self.pub_frames = self.create_publisher(UInt16MultiArray, SERVO_FRAMES, qos_for(SERVO_FRAMES))
+        self.add_on_set_parameters_callback(self._on_params)
+        self.pub_frames = self.create_publisher(UInt16MultiArray, relative(SERVO_FRAMES),
+                                                qos_for(SERVO_FRAMES))
         # /joint_states belongs to the robot (CONTRACT §3): the bridge stands for the physical
         # robot, but with a simulated robot behind the serial link the simulator publishes it.
-        self.pub_states = (self.create_publisher(JointState, JOINT_STATES, qos_for(JOINT_STATES))
+        self.pub_states = (self.create_publisher(JointState, relative(JOINT_STATES),
+                                                 qos_for(JOINT_STATES))
                            if p["publish_joint_states"] else None)
-        self.create_subscription(JointState, JOINT_COMMANDS, self._on_command, qos_for(JOINT_COMMANDS))
+        self.create_subscription(JointState, relative(JOINT_COMMANDS), self._on_command,
+                                 qos_for(JOINT_COMMANDS))
         self.diag = Diagnostics(self, DIAG_NAME, hardware_id=p["port"])
         self._diag_lock = threading.Lock()
         self._last_clamps: tuple = ()
@@ -105,6 +125,35 @@ class ServoBridgeNode(Node):
         self.heartbeat = Heartbeat(self.bridge, on_tick=self._on_tick,
                                    realtime_priority=p["realtime_priority"],
                                    lock_lead_us=p["lock_lead_us"]).start()
+
+    # -- parameters ------------------------------------------------------------------------
+    def _on_params(self, params):
+        """Apply the changeable parameters (``ros2 param set``) once all of them are valid.
+
+        rclpy has already refused the read-only ones and values out of range; the fail-safe
+        name is checked here. Heartbeat attributes are single assignments (atomic in Python).
+        """
+        from rcl_interfaces.msg import SetParametersResult
+
+        try:
+            parsed = {q.name: (Failsafe.parse(q.value) if q.name == "failsafe" else q.value)
+                      for q in params}
+        except ValueError as exc:
+            return SetParametersResult(successful=False, reason=str(exc))
+        for q in params:
+            value = parsed[q.name]
+            if q.name == "failsafe":
+                self.bridge.failsafe = value
+            elif q.name == "stale_after_s":
+                self.bridge.stale_after_ns = int(value * 1e9)
+            elif q.name == "reply_timeout_s":
+                self.bridge.reply_timeout_ns = int(value * 1e9)
+            elif q.name == "lock_lead_us":
+                self.heartbeat.lock_lead_ns = int(value) * 1000
+            else:
+                continue
+            self.params[q.name] = q.value
+        return SetParametersResult(successful=True)
 
     # -- ROS callbacks ---------------------------------------------------------------------
     def _on_command(self, msg: JointState) -> None:

@@ -12,6 +12,13 @@ Output: ``/joint_states`` (simulated angles, rates, torques as effort), ``/clock
 ``/camera/image_raw`` rendered by :mod:`sim_node.render` (overhead pinhole camera) so the
 tracker runs on simulated video, and ``/diagnostics``; all at the camera rate.
 
+With ``render`` it also publishes ``/camera/camera_info`` (``sensor_msgs/CameraInfo`` of the
+rendered camera, one per image). ``/tf`` (container -> body -> segment_1..N -> marker_head /
+marker_tail) and ``/tf_static`` (container -> camera) come from :mod:`sandswim_ros.scene`, the
+frames sim-run writes into its bags; they need the ``tf2_msgs`` Python package, which a system
+ROS has and the PyPI wheels lack (without it the node says so once and publishes no /tf).
+Topic names are relative (a namespace moves them); parameter ``camera_fps`` is read-only.
+
 With ``render``, ``calibration_out`` writes the tracking calibration file (CONTRACT §7) of the
 rendered camera, so ``tracking`` can run on the simulated images as on real ones.
 
@@ -32,11 +39,11 @@ import numpy as np
 from geometry_msgs.msg import Pose, PoseArray, PoseStamped
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
-from sensor_msgs.msg import Image, JointState
+from sensor_msgs.msg import CameraInfo, Image, JointState
 
 from sandswim_core.config import RunConfig
 from sandswim_core.constants import FRAME_PERIOD_S
-from sandswim_ros import msgconv
+from sandswim_ros import msgconv, scene
 from sandswim_ros import topics as T
 from sandswim_ros.node_util import OK, WARN, Diagnostics, declare_ranged
 
@@ -74,7 +81,8 @@ class SimNode(Node):
         self.sim = Simulator(cfg, effects)
         self.names = T.joint_names(self.sim.n_joints)
         declare_ranged(self, "camera_fps", float(cfg.camera.fps), 1.0, 1000.0,
-                       "rate of /clock, /joint_states, /sim/... and camera images (Hz)")
+                       "rate of /clock, /joint_states, /sim/... and camera images (Hz; start-up "
+                       "only)", read_only=True)
         self.out_dt = 1.0 / float(self.get_parameter("camera_fps").value)
         self.duration = duration
         self.lockstep_timeout = float(lockstep_timeout)
@@ -91,11 +99,15 @@ class SimNode(Node):
         self.finished = False
 
         q = T.qos_for
-        self.pub_js = self.create_publisher(JointState, T.JOINT_STATES, q(T.JOINT_STATES))
-        self.pub_clock = self.create_publisher(Clock, T.CLOCK, q(T.CLOCK))
-        self.pub_segs = self.create_publisher(PoseArray, T.SIM_SEGMENT_POSES, q(T.SIM_SEGMENT_POSES))
-        self.pub_tq = self.create_publisher(JointState, T.SIM_JOINT_TORQUES, q(T.SIM_JOINT_TORQUES))
-        self.pub_body = self.create_publisher(PoseStamped, T.SIM_BODY_POSE, q(T.SIM_BODY_POSE))
+        rel = T.relative
+        self.pub_js = self.create_publisher(JointState, rel(T.JOINT_STATES), q(T.JOINT_STATES))
+        self.pub_clock = self.create_publisher(Clock, rel(T.CLOCK), q(T.CLOCK))
+        self.pub_segs = self.create_publisher(PoseArray, rel(T.SIM_SEGMENT_POSES),
+                                              q(T.SIM_SEGMENT_POSES))
+        self.pub_tq = self.create_publisher(JointState, rel(T.SIM_JOINT_TORQUES),
+                                            q(T.SIM_JOINT_TORQUES))
+        self.pub_body = self.create_publisher(PoseStamped, rel(T.SIM_BODY_POSE), q(T.SIM_BODY_POSE))
+        self.pub_tf = self._tf_publishers()
         self.diag = Diagnostics(self, "sandswim: simulated robot", hardware_id="sim")
         self.renderer = None
         if render:
@@ -106,10 +118,13 @@ class SimNode(Node):
             if calibration_out:
                 # the tracking calibration (CONTRACT §7) of exactly this rendered camera
                 self.renderer.camera.write_calibration(calibration_out, cfg.robot.mast_height)
-            self.pub_img = self.create_publisher(Image, T.CAMERA_IMAGE, q(T.CAMERA_IMAGE))
+            self.pub_img = self.create_publisher(Image, rel(T.CAMERA_IMAGE), q(T.CAMERA_IMAGE))
+            self.pub_info = self.create_publisher(CameraInfo, rel(T.CAMERA_INFO), q(T.CAMERA_INFO))
+            self._camera_info = msgconv.camera_info_msg(self.renderer.camera)
+            self._publish_static_tf(self.renderer.camera)
         self.emulator = None
         if input_ == "topic":
-            self.create_subscription(JointState, T.JOINT_COMMANDS, self._on_command,
+            self.create_subscription(JointState, rel(T.JOINT_COMMANDS), self._on_command,
                                      q(T.JOINT_COMMANDS))
         else:
             from servo_bridge.emulator import McuEmulator
@@ -130,6 +145,24 @@ class SimNode(Node):
             f"simulated robot: {cfg.robot.segments} segments, {mode}, input {input_}"
             + (f" on {self.serial_path}" if self.emulator else "")
             + (f", effects {', '.join(map(str, effects))}" if effects else ""))
+
+    # -- scene -----------------------------------------------------------------------------
+    def _tf_publishers(self):
+        """(/tf, /tf_static) publishers, or None where tf2_msgs is not installed."""
+        try:
+            from tf2_msgs.msg import TFMessage
+        except ImportError:
+            self.get_logger().info("tf2_msgs is not installed (no PyPI wheel): no /tf from the "
+                                   "live simulator; sim-run bags carry it")
+            return None
+        return (self.create_publisher(TFMessage, T.relative(T.TF), T.qos_for(T.TF)),
+                self.create_publisher(TFMessage, T.relative(T.TF_STATIC), T.qos_for(T.TF_STATIC)))
+
+    def _publish_static_tf(self, camera) -> None:
+        if self.pub_tf is not None:
+            trans, quat = scene.camera_transform(camera)
+            self.pub_tf[1].publish(msgconv.tf_message(
+                [(scene.CONTAINER, scene.CAMERA, trans[None], quat[None])], self._epoch_ns))
 
     # -- inputs ----------------------------------------------------------------------------
     def _add_command(self, positions: np.ndarray) -> None:
@@ -170,7 +203,8 @@ class SimNode(Node):
         else:
             # lock step: a new frame once the command of the last one came (or a timeout)
             waiting_for = self._used_cmd < self._n_cmd
-            has_source = self.emulator is not None or self.count_publishers(T.JOINT_COMMANDS) > 0
+            has_source = (self.emulator is not None
+                          or self.count_publishers(T.relative(T.JOINT_COMMANDS)) > 0)
             if has_source and not waiting_for:
                 now = time.monotonic()
                 if self._wait_since is None:
@@ -228,8 +262,13 @@ class SimNode(Node):
         self.pub_body.publish(body)
         self.last_body = (t, float(pose[:, 0].mean()), float(pose[:, 1].mean()))
         self.last_residual = float(s["residual"][0])
+        if self.pub_tf is not None:
+            self.pub_tf[0].publish(msgconv.tf_message(
+                scene.robot_transforms(pose[None], self.cfg.robot), ns))
         if self.renderer is not None and render:
-            self.pub_img.publish(msgconv.image_msg(self.renderer.render(pose, t), ns, "camera"))
+            self.pub_img.publish(msgconv.image_msg(self.renderer.render(pose, t), ns, scene.CAMERA))
+            self._camera_info.header.stamp = stamp
+            self.pub_info.publish(self._camera_info)
 
     def _diagnose(self) -> None:
         now = time.monotonic()

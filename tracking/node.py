@@ -10,8 +10,9 @@ Frames are processed in stamp order; a frame whose stamp is not newer than the l
 same image on both topics) is skipped. The run configuration on ``/sandswim/run_config``
 (latched) sets the wave frequency and start heading the linker uses.
 
-Parameters: ``calibration`` (path of the CONTRACT §7 YAML, required), ``publish_predicted``
-(bool, default true). ``/diagnostics`` once a second: frames, rate, status counts.
+Parameters: ``calibration`` (path of the CONTRACT §7 YAML, required; read-only, start-up),
+``publish_predicted`` (bool, default true; changeable, read at every frame). Topic names are
+relative (a namespace moves them). ``/diagnostics`` once a second: frames, rate, status counts.
 """
 from __future__ import annotations
 
@@ -28,7 +29,7 @@ from sandswim_ros.msgconv import (compressed_image_array, image_array, point_sta
                                   stamp_to_ns)
 from sandswim_ros.node_util import OK, WARN, Diagnostics, declare_ranged
 from sandswim_ros.topics import (CAMERA_COMPRESSED, CAMERA_IMAGE, RUN_CONFIG, TRACKING_HEAD,
-                                 TRACKING_TAIL, qos_for)
+                                 TRACKING_TAIL, qos_for, relative)
 from tracking import link
 from tracking.calibration import Calibration, load_calibration
 
@@ -40,7 +41,7 @@ class TrackerNode(Node):
                  params: link.TrackerParams | None = None, **kwargs):
         super().__init__("tracker", **kwargs)
         p_cal = declare_ranged(self, "calibration", "", description="tracking calibration YAML "
-                               "(CONTRACT §7)")
+                               "(CONTRACT §7; start-up only)", read_only=True)
         self._p_pred = declare_ranged(self, "publish_predicted", True,
                                       description="also publish short predictions (status "
                                                   "predicted) while a marker is hidden")
@@ -54,12 +55,14 @@ class TrackerNode(Node):
         self.cfg = cfg or default_config()
         self.params = params or link.TrackerParams()
         self.tracker = link.FrameTracker(calib, self.cfg, self.params)
-        self.pub = {n: self.create_publisher(PointStamped, topic, qos_for(topic))
+        self.pub = {n: self.create_publisher(PointStamped, relative(topic), qos_for(topic))
                     for n, topic in (("head", TRACKING_HEAD), ("tail", TRACKING_TAIL))}
-        self.create_subscription(Image, CAMERA_IMAGE, self._on_image, qos_for(CAMERA_IMAGE))
-        self.create_subscription(CompressedImage, CAMERA_COMPRESSED, self._on_compressed,
+        self.create_subscription(Image, relative(CAMERA_IMAGE), self._on_image,
+                                 qos_for(CAMERA_IMAGE))
+        self.create_subscription(CompressedImage, relative(CAMERA_COMPRESSED), self._on_compressed,
                                  qos_for(CAMERA_COMPRESSED))
-        self.create_subscription(String, RUN_CONFIG, self._on_config, qos_for(RUN_CONFIG))
+        self.create_subscription(String, relative(RUN_CONFIG), self._on_config,
+                                 qos_for(RUN_CONFIG))
         self.diag = Diagnostics(self, "sandswim: tracker")
         self.frames = 0
         self.skipped = 0

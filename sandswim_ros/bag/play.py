@@ -114,7 +114,8 @@ class Player:
             qos = playback_qos(info.qos, T.TOPICS[name].qos if name in T.TOPICS else T.RELIABLE)
             if qos.durability.name.lower() == "volatile":
                 qos.depth = max(qos.depth, 10)
-            self.publishers[name] = node.create_publisher(cls, name, qos)
+            # relative: `--ros-args -r __ns:=/robot1` replays a bag into a namespace
+            self.publishers[name] = node.create_publisher(cls, T.relative(name), qos)
         self.topics = list(self.publishers)
         self.clock_pub = None
         if clock:
@@ -122,7 +123,7 @@ class Player:
 
             from rosgraph_msgs.msg import Clock
 
-            self.clock_pub = node.create_publisher(Clock, T.CLOCK, QoSProfile(depth=1))
+            self.clock_pub = node.create_publisher(Clock, T.relative(T.CLOCK), QoSProfile(depth=1))
 
     def wait_for_subscribers(self, timeout: float, stop: threading.Event | None = None) -> bool:
         """Wait until every publisher has at least one matched subscription."""

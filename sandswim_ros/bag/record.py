@@ -10,6 +10,10 @@
   ``/clock`` does), else the publisher's source timestamp.
 * Throughput: the executor callback only queues the bytes; a writer thread serialises and
   compresses chunks, so camera-rate images do not stall reception.
+* Namespace: a recorder started in a namespace (``--ros-args -r __ns:=/robot1``, ``sandswim run
+  --namespace robot1 --record``) records that robot's graph only, under the contract names
+  (``/robot1/joint_commands`` is stored as ``/joint_commands``), so the bag reads like any
+  other run.
 * Crash safety: chunks close after ``chunk_seconds`` (default 0.5 s) of data or wall time and go
   straight to the OS; SIGKILL loses at most that last chunk (``sandswim bag repair`` restores the
   index). SIGINT / SIGTERM close the file cleanly.
@@ -105,6 +109,8 @@ class Recorder:
                  exclude: Iterable[str] = DEFAULT_EXCLUDE, discovery_period: float = 0.2):
         self.node = node
         self.writer = writer
+        ns = node.get_namespace()
+        self.namespace = "" if ns == "/" else ns.rstrip("/")
         self.wanted = None if topics is None else [self._resolve(t) for t in topics]
         self.exclude = set(exclude)
         self.stats = RecorderStats()
@@ -120,7 +126,14 @@ class Recorder:
         self.discover()
 
     def _resolve(self, topic: str) -> str:
-        return topic if topic.startswith("/") else "/" + topic
+        """The graph name of a topic to record (contract names are moved into the namespace)."""
+        return self.namespace + "/" + topic.lstrip("/")
+
+    def stored_name(self, graph_name: str) -> str:
+        """The name in the bag: the graph name without the recorder's namespace."""
+        if self.namespace and graph_name.startswith(self.namespace + "/"):
+            return graph_name[len(self.namespace):]
+        return graph_name
 
     # -- discovery -----------------------------------------------------------------------------
     def _tick(self) -> None:
@@ -136,6 +149,8 @@ class Recorder:
                 continue
             if self.wanted is None and (name in self.exclude or "/_" in name):
                 continue
+            if self.namespace and not name.startswith(self.namespace + "/"):
+                continue  # another graph's topic
             if not types:
                 continue
             infos = self.node.get_publishers_info_by_topic(name)
@@ -159,7 +174,7 @@ class Recorder:
         sub_qos = playback_qos(profiles)
         sub_qos.depth = max(sub_qos.depth, 100)  # absorb bursts (the callback only queues)
         # the writer is not thread-safe: channels are added by the writer thread, in order
-        self._queue.put(("add", topic, type_name, profiles))
+        self._queue.put(("add", self.stored_name(topic), type_name, profiles))
         self._types[topic] = type_name
         self._stamped[topic] = stamp_offset(type_name)
         self.stats.topics[topic] = TopicStats(type_name)
@@ -198,8 +213,8 @@ class Recorder:
                     pass
                 elif item[0] == "msg":
                     _, topic, data, received, publish = item
-                    self.writer.write_raw(topic, self._types[topic], data, received,
-                                          publish_time_ns=publish)
+                    self.writer.write_raw(self.stored_name(topic), self._types[topic], data,
+                                          received, publish_time_ns=publish)
                 else:
                     _, topic, type_name, profiles = item
                     self.writer.add_topic(topic, type_name, profiles)

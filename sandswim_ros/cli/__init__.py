@@ -5,6 +5,10 @@ module defines ``register(subparsers)`` which adds its parser(s) and sets ``func
 taking the parsed ``args`` and returning an exit status). Modules import heavy dependencies
 (rclpy, numba, OpenCV) inside ``func`` so that ``sandswim --help`` stays fast.
 
+Every command accepts the standard ROS arguments after ``--ros-args`` (remaps ``-r``, ``-p``,
+``--params-file``; e.g. ``sandswim controller --ros-args -r __ns:=/robot1 -p frequency:=0.5``):
+they are split off before argparse sees the command line and passed to ``rclpy.init``.
+
 Bad input raises :class:`sandswim_core.errors.UserError`; it is printed as one line
 ``sandswim: error: ...`` with exit status 2, never as a traceback.
 """
@@ -51,8 +55,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from sandswim_ros import node_util
+
     parser = build_parser()
-    args = parser.parse_args(argv)
+    own, node_util.ROS_ARGS[:] = node_util.split_ros_args(
+        list(sys.argv[1:] if argv is None else argv))
+    args = parser.parse_args(own)
     logging.basicConfig(
         level=[logging.WARNING, logging.INFO, logging.DEBUG][min(args.verbose, 2)],
         format="%(asctime)s %(levelname)s %(name)s: %(message)s")

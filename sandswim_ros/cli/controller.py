@@ -8,7 +8,8 @@ from ._common import add_config_arg, finite_float
 
 DESCRIPTION = """\
 Run the controller node: publishes Eq. 3 on /joint_commands (sensor_msgs/JointState, one per
-20 ms frame). Change the wave live with ROS parameters `frequency` (Hz) and `amplitude` (rad);
+20 ms frame). Standard ROS arguments follow --ros-args (e.g. `-r __ns:=/robot1`,
+`-p frequency:=0.5`, `--params-file p.yaml`). Change the wave live with ROS parameters `frequency` (Hz) and `amplitude` (rad);
 services ~/start, ~/pause, ~/resume, ~/stop (std_srvs/Trigger). Ctrl-C stops cleanly.
 """
 
@@ -65,7 +66,9 @@ def run(args) -> int:
                           allow_saturation=args.allow_saturation,
                           wait_for_subscribers=args.wait_for_subscribers, max_frames=args.frames,
                           realtime_priority=args.realtime_priority,
-                          parameter_overrides=[Parameter("use_sim_time", value=args.use_sim_time)])
+                          # only when asked: else `--ros-args -p use_sim_time:=true` decides
+                          parameter_overrides=([Parameter("use_sim_time", value=True)]
+                                               if args.use_sim_time else None))
     if args.frames is not None:
         try:
             while rclpy.ok() and not node.done.is_set():

@@ -44,7 +44,26 @@ def register(sub) -> None:
     p.add_argument("--effect", action="append", default=[], metavar="NAME=VALUE,...",
                    help="with --robot sim: physics effect(s) of sim-run")
     p.add_argument("--log-dir", metavar="LOGDIR", help="where node logs go")
+    p.add_argument("--namespace", metavar="NS", default="",
+                   help="run the whole graph in ROS namespace NS (e.g. robot1: "
+                        "/robot1/joint_commands, ...), so a second graph can run beside it; "
+                        "the recording stores the contract names")
     p.set_defaults(func=run)
+
+
+def namespace_args(namespace: str) -> list[str]:
+    """The ``--ros-args`` that put a node into ``namespace`` (nothing for the root)."""
+    from sandswim_core.errors import UserError
+
+    ns = "/" + namespace.strip("/")
+    if ns == "/":
+        return []
+    import re
+
+    if not re.fullmatch(r"(/[A-Za-z_][A-Za-z0-9_]*)+", ns):
+        raise UserError(f"--namespace {namespace!r}: a ROS namespace is names of letters, digits "
+                        "and underscores (not starting with a digit) joined by '/'")
+    return ["--ros-args", "-r", f"__ns:={ns}", "--"]
 
 
 def build_nodes(args, cfg_path: str, workdir):
@@ -111,6 +130,7 @@ def run(args) -> int:
     check_wave(cfg.wave, cfg.servo)          # refuse before starting anything
     if args.robot == "serial" and (args.direct or args.effect):
         raise UserError("--direct and --effect apply to --robot sim only")
+    ns_args = namespace_args(args.namespace)
     if args.record and Path(args.record).exists():
         raise UserError(f"{args.record} exists: choose another name (nothing was overwritten)")
     workdir = Path(tempfile.mkdtemp(prefix="sandswim-run-"))
@@ -128,11 +148,15 @@ def run(args) -> int:
     from sandswim_ros.node_util import init_ros
 
     init_ros()  # the graph's own SIGINT/SIGTERM handlers stop it in order
-    config_node = publish_run_config(cfg.to_yaml())
-    graph = Graph(build_nodes(args, str(cfg_path), workdir), cfg.to_yaml(), log_dir, env=env)
+    config_node = publish_run_config(cfg.to_yaml(), namespace=args.namespace.strip("/"))
+    nodes = build_nodes(args, str(cfg_path), workdir)
+    for node in nodes:
+        node.args += ns_args
+    graph = Graph(nodes, cfg.to_yaml(), log_dir, env=env)
     signal.signal(signal.SIGINT, graph.request_stop)
     signal.signal(signal.SIGTERM, graph.request_stop)
-    print(f"sandswim run: {args.robot} robot; node logs in {log_dir}", flush=True)
+    where = f" in namespace /{args.namespace.strip('/')}" if ns_args else ""
+    print(f"sandswim run: {args.robot} robot{where}; node logs in {log_dir}", flush=True)
     try:
         graph.start()
         print("sandswim run: graph up (" + ", ".join(n.name for n in graph.nodes) + "); Ctrl-C stops",
