@@ -149,6 +149,26 @@ class _PackedMessageIndex:
         stream.finish_record()
 
 
+#: The private parts of ``mcap.writer.Writer`` the fast bulk path uses (mcap 1.2 - 1.6 have them).
+_MCAP_PRIVATE = ("_Writer__chunk_builder", "_Writer__statistics", "_Writer__finalize_chunk")
+
+
+def mcap_internals_available(writer) -> bool:
+    """True when ``writer`` (an ``mcap.writer.Writer``) has the private attributes
+    :func:`_mcap_add_chunk` fills; else the bulk path falls back to the public ``add_message``
+    (same messages and chunks, ~5x slower per message), so a future mcap cannot break it."""
+    if not all(hasattr(writer, name) for name in _MCAP_PRIVATE):
+        return False
+    builder = getattr(writer, "_Writer__chunk_builder")
+    stats = getattr(writer, "_Writer__statistics")
+    return (builder is not None
+            and all(hasattr(builder, a) for a in ("count", "record_writer", "message_indices",
+                                                  "num_messages", "message_start_time",
+                                                  "message_end_time"))
+            and all(hasattr(stats, a) for a in ("channel_message_counts", "message_count",
+                                                "message_start_time", "message_end_time")))
+
+
 def _mcap_open_chunk_bytes(writer) -> int:
     """Bytes (Schema/Channel records) already in ``writer``'s open chunk (see _mcap_add_chunk)."""
     return writer._Writer__chunk_builder.count
@@ -413,11 +433,29 @@ class BagWriter:
         dst[order] = rec_off + dt.itemsize  # payload start, in queued order
         out[np.repeat(dst - src, sizes) + np.arange(flat.size)] = flat
         channel_ids = head["channel"]
+        if not mcap_internals_available(self._mcap):
+            self._write_public(out, head, rec_off, rec_len, dt.itemsize)
+            return
         bounds = _chunk_bounds(log, rec_off, rec_len, self._chunk_size, self._chunk_ns,
                                _mcap_open_chunk_bytes(self._mcap))
         for a, b in bounds:
             _mcap_add_chunk(self._mcap, out[rec_off[a]:rec_off[b - 1] + rec_len[b - 1]],
                             channel_ids[a:b], log[a:b], rec_off[a:b] - rec_off[a])
+        self._chunk_wall = time.monotonic()
+
+    def _write_public(self, out, head, rec_off, rec_len, head_size: int) -> None:
+        """The bulk messages through mcap's public ``add_message``, one by one, with the chunk
+        cuts of the fast path (``flush`` between chunks; mcap cuts by size itself)."""
+        bounds = _chunk_bounds(head["log_time"].astype("int64"), rec_off, rec_len,
+                               self._chunk_size, self._chunk_ns, 0)
+        for a, b in bounds:
+            for i in range(a, b):
+                start = int(rec_off[i]) + head_size
+                self._mcap.add_message(
+                    channel_id=int(head["channel"][i]), log_time=int(head["log_time"][i]),
+                    data=bytes(out[start:int(rec_off[i] + rec_len[i])]),
+                    publish_time=int(head["publish_time"][i]), sequence=int(head["sequence"][i]))
+            self._mcap.flush()
         self._chunk_wall = time.monotonic()
 
     def _channel(self, topic: str, type_name: str | None, qos: Any) -> _Channel:

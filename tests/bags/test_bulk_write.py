@@ -192,3 +192,30 @@ def test_sim_bag_bulk_equals_per_message(tmp_path):
     assert [t for t, _, _ in m2].count(T.CLOCK) == res.t.size
     with BagReader(one) as r:
         assert qos == {t: r.qos(t) for t in r.topics()}
+
+
+@pytest.mark.parametrize("chunking", [dict(chunk_size=4096), dict(chunk_seconds=0.37)])
+def test_bulk_falls_back_to_the_public_mcap_api(tmp_path, monkeypatch, chunking):
+    """An mcap without the private attributes the fast path fills (a future release): the bulk
+    messages go through ``Writer.add_message`` and the bag has the same messages, in order."""
+    from mcap.writer import Writer
+
+    from sandswim_ros.bag import writer as W
+
+    assert W.mcap_internals_available(Writer(io.BytesIO()))   # the mcap tested here has them
+    streams = _streams()
+    one, bulk = tmp_path / "one.mcap", tmp_path / "bulk.mcap"
+    _write_one_by_one(one, streams, **chunking)
+    # what a Writer without them looks like to the check: the real probe, on a stripped writer
+    stripped = Writer(io.BytesIO())
+    del stripped.__dict__["_Writer__chunk_builder"]
+    assert not W.mcap_internals_available(stripped)
+    monkeypatch.setattr(W, "mcap_internals_available", lambda writer: False)
+    monkeypatch.setattr(W, "_mcap_add_chunk", None)   # the private path must not run at all
+    _write_bulk(bulk, streams, **chunking)
+    c1, m1, d1 = _rosbags_messages(one)
+    c2, m2, d2 = _rosbags_messages(bulk)
+    assert c1 == c2 and m1 == m2 and len(m2) == 1100
+    with BagReader(one) as r1, BagReader(bulk) as r2:
+        assert list(r1.raw_messages()) == list(r2.raw_messages())
+        assert r2.chunk_count > 1
