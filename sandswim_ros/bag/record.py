@@ -242,10 +242,13 @@ class Recorder:
 def record(path, topics: Iterable[str] | None = None, *, duration: float | None = None,
            context=None, chunk_seconds: float = 0.5, compression: str = "zstd",
            stop: threading.Event | None = None, on_start=None, node_name: str = "sandswim_recorder",
-           on_status=None, status_period: float = 10.0) -> RecorderStats:
+           on_status=None, status_period: float = 10.0, max_bytes: int = 0,
+           max_duration_s: float = 0.0) -> RecorderStats:
     """Record ``topics`` (None: all) to ``path`` until ``stop`` is set, ``duration`` s pass or
     KeyboardInterrupt. Uses ``context`` (an initialised rclpy Context) or the default one.
-    ``on_status(stats, elapsed_s)`` is called every ``status_period`` s (progress lines)."""
+    ``on_status(stats, elapsed_s)`` is called every ``status_period`` s (progress lines).
+    ``max_bytes`` / ``max_duration_s`` (either > 0): ``path`` is a rosbag2 directory of files
+    split at those limits (:class:`sandswim_ros.bag.split.SplitBagWriter`)."""
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
 
@@ -253,7 +256,13 @@ def record(path, topics: Iterable[str] | None = None, *, duration: float | None 
     node = rclpy.create_node(node_name, context=context)
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
-    writer = BagWriter(path, chunk_seconds=chunk_seconds, compression=compression)
+    if max_bytes or max_duration_s:
+        from .split import SplitBagWriter
+
+        writer = SplitBagWriter(path, max_bytes=max_bytes, max_duration_s=max_duration_s,
+                                chunk_seconds=chunk_seconds, compression=compression)
+    else:
+        writer = BagWriter(path, chunk_seconds=chunk_seconds, compression=compression)
     recorder = Recorder(node, writer, topics)
     if on_start is not None:
         on_start(recorder)

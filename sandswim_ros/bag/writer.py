@@ -515,6 +515,11 @@ class BagWriter:
     def topics(self) -> dict[str, str]:
         return {t: c.type_name for t, c in self._channels.items()}
 
+    @property
+    def file_bytes(self) -> int:
+        """Bytes handed to the OS so far (the file's size on disk, without the open chunk)."""
+        return self._file.tell()
+
     def __enter__(self) -> "BagWriter":
         return self
 

@@ -21,7 +21,9 @@ cleanly; if the recorder is killed (SIGKILL, power loss) at most the last chunk
 def register(sub) -> None:
     p = sub.add_parser("record", help="record live topics into an MCAP bag",
                        description=DESCRIPTION, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("out", metavar="OUT.mcap", help="bag file to write (must not exist, see --force)")
+    p.add_argument("out", metavar="OUT.mcap",
+                   help="bag file to write (must not exist, see --force); with --max-bag-size "
+                        "or --max-bag-duration a rosbag2 directory OUT/ of split files")
     p.add_argument("topics", metavar="TOPICS", nargs="*",
                    help="topics to record (default: all)")
     p.add_argument("--duration", type=finite_float, default=None, metavar="S",
@@ -33,6 +35,13 @@ def register(sub) -> None:
                         "recorder is killed (0.05-10 s, default 0.5)")
     p.add_argument("--compression", choices=("zstd", "lz4", "none"), default="zstd",
                    help="chunk compression (default zstd; lz4 is faster for camera images)")
+    p.add_argument("-b", "--max-bag-size", type=int, default=0, metavar="BYTES",
+                   help="split: start a new file once one reaches BYTES on disk (as ros2 bag "
+                        "record -b; within one chunk of it); OUT becomes a rosbag2 directory "
+                        "(OUT/OUT_0.mcap, ... + metadata.yaml)")
+    p.add_argument("-d", "--max-bag-duration", type=finite_float, default=0.0, metavar="S",
+                   help="split: start a new file every S seconds of recording (as ros2 bag "
+                        "record -d)")
     add_default_dds_arg(p)
     p.set_defaults(func=run)
 
@@ -49,8 +58,14 @@ def run(args) -> int:
 
     from pathlib import Path
 
-    if Path(args.out).exists() and not args.force:
+    split = bool(args.max_bag_size or args.max_bag_duration)
+    if args.max_bag_size < 0 or args.max_bag_duration < 0:
+        raise UserError("--max-bag-size and --max-bag-duration must be >= 0 (0 = no split)")
+    out = Path(args.out)
+    if out.exists() and not args.force:
         raise UserError(f"{args.out} exists: choose another name or pass --force to overwrite it")
+    if out.exists() and split:
+        _remove_bag_dir(out)
     if not 0.05 <= args.chunk_seconds <= 10:
         raise UserError(f"--chunk-seconds {args.chunk_seconds}: must be in [0.05, 10] s")
     if args.duration is not None and args.duration <= 0:
@@ -78,7 +93,8 @@ def run(args) -> int:
                        on_start=lambda r: print(f"recording to {args.out} "
                                                 f"({'all topics' if not args.topics else ' '.join(args.topics)}); "
                                                 "Ctrl-C to stop", flush=True),
-                       on_status=status)
+                       on_status=status, max_bytes=args.max_bag_size,
+                       max_duration_s=args.max_bag_duration)
     finally:
         rclpy.try_shutdown()
     print(f"wrote {args.out}: {stats.messages} messages, {stats.bytes / 1e6:.1f} MB")
@@ -90,3 +106,19 @@ def run(args) -> int:
             print(f"  {name}: no publisher seen, not recorded")
     log.info("largest writer backlog: %d messages", stats.queued_max)
     return 0
+
+
+def _remove_bag_dir(path) -> None:
+    """``--force`` over an earlier split bag: remove it, but only if it is one (nothing else)."""
+    from sandswim_core.errors import UserError
+
+    if not path.is_dir():
+        path.unlink()
+        return
+    entries = list(path.iterdir())
+    if any(not (e.is_file() and (e.suffix == ".mcap" or e.name == "metadata.yaml"))
+           for e in entries):
+        raise UserError(f"{path} holds more than a bag (.mcap files and metadata.yaml): "
+                        "not removed; choose another name")
+    for e in entries:
+        e.unlink()
