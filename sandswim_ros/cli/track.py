@@ -3,7 +3,6 @@ from __future__ import annotations
 
 import argparse
 import logging
-import math
 
 from ._common import add_config_arg, finite_float
 
@@ -205,23 +204,30 @@ def bag_frames(path, calib=None):
 
 
 def write_bag(result, path, cfg, stamp_offset: float = 0.0):
-    """Write the tracks (every frame with a position) and the run config into an MCAP bag."""
+    """Write the tracks (every frame with a position) and the run config into an MCAP bag.
+
+    Encoded by :mod:`sandswim_ros.sim_bag` (no ROS needed: ``track`` works without the wheels).
+    """
     from pathlib import Path
 
+    import numpy as np
+
     from sandswim_ros.bag import BagWriter
-    from sandswim_ros.msgconv import point_stamped, string_msg
-    from sandswim_ros.topics import RUN_CONFIG, TRACKING_HEAD, TRACKING_TAIL
+    from sandswim_ros.sim_bag import point_stamped_layout, string_cdr
+    from sandswim_ros.topics import RUN_CONFIG, TOPICS, TRACKING_HEAD, TRACKING_TAIL
 
     path = Path(path)
     z = result.marker_height
-    t0 = int(round((result.times[0] + stamp_offset) * 1e9)) if len(result.times) else 0
+    ns = np.round((np.asarray(result.times, dtype=float) + stamp_offset) * 1e9).astype(np.int64)
+    t0 = int(ns[0]) if ns.size else 0
     with BagWriter(path) as w:
-        w.write(RUN_CONFIG, string_msg(cfg.to_yaml()), t0)
-        for k, t in enumerate(result.times):
-            ns = int(round((t + stamp_offset) * 1e9))
-            for topic, xy in ((TRACKING_HEAD, result.head[k]), (TRACKING_TAIL, result.tail[k])):
-                if math.isfinite(xy[0]) and math.isfinite(xy[1]):
-                    w.write(topic, point_stamped(xy[0], xy[1], z, ns), ns)
+        w.write_raw(RUN_CONFIG, TOPICS[RUN_CONFIG].type, string_cdr(cfg.to_yaml()), t0)
+        for topic, xy in ((TRACKING_HEAD, np.asarray(result.head, float).reshape(-1, 2)),
+                          (TRACKING_TAIL, np.asarray(result.tail, float).reshape(-1, 2))):
+            ok = np.isfinite(xy).all(axis=1)
+            payloads = point_stamped_layout().fill_array(
+                ns[ok], x=xy[ok, 0], y=xy[ok, 1], z=np.full(int(ok.sum()), float(z)))
+            w.write_bulk(topic, TOPICS[topic].type, payloads, ns[ok])
     return path
 
 
