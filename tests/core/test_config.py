@@ -120,3 +120,16 @@ def test_binary_config_file_gives_one_line_error(tmp_path, data):
     with pytest.raises(ConfigError) as e:
         load_config(p)
     assert "\n" not in str(e.value) and str(p) in str(e.value)
+
+
+def test_config_command_on_a_binary_file_says_so_in_one_line(tmp_path):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    p = tmp_path / "photo.yaml"
+    p.write_bytes(bytes(range(256)) * 4)
+    res = subprocess.run([str(Path(sys.executable).with_name("sandswim")), "config", str(p)],
+                         capture_output=True, text=True)
+    assert res.returncode == 2 and "Traceback" not in res.stderr
+    assert res.stderr.strip().count("\n") == 0 and "not a YAML text file" in res.stderr

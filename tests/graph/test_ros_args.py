@@ -150,8 +150,10 @@ def test_two_namespaced_graphs_side_by_side(probe, ros_env, tmp_path):
                     "--log-dir", str(tmp_path / f"{ns}-logs"))
              for ns in ("robot1", "robot2")]
     try:
-        enough = lambda: all(len(probe.msgs[f"/{ns}/joint_commands"]) >= 150 for ns in ("robot1", "robot2"))  # noqa: E731
-        assert probe.spin_until(enough, 90), [(p.poll(), p.stdout.read() if p.poll() is not None else "")
+        enough = lambda: all(len(probe.msgs[f"/{ns}/{topic}"]) >= 150   # noqa: E731
+                             for ns in ("robot1", "robot2")
+                             for topic in ("joint_commands", "joint_states"))
+        assert probe.spin_until(enough, 180), [(p.poll(), p.stdout.read() if p.poll() is not None else "")
                                               for p in procs]
     finally:
         _stop(*procs)
