@@ -152,8 +152,9 @@ def test_split_bag_we_write_reads_back_with_rosbags(store, tmp_path):
     with AnyReader([bag]) as ref:
         got = [(c.topic, t, bytes(raw)) for c, t, raw in ref.messages()]
     assert got == [(topic, ns, bytes(data)) for topic, _, ns, data in msgs]
-    # every file is a complete bag on its own, its messages within a chunk of the limit (the
-    # schemas, channels and summary of an empty bag with these topics come on top)
+    # every file is a complete bag on its own, its messages within a chunk (~2.5 kB here) of the
+    # limit; the schemas, channels and summary of an empty bag with these topics and each
+    # chunk's index records come on top
     from sandswim_ros.bag import BagWriter
 
     with BagWriter(tmp_path / "empty.mcap", compression="none") as empty:
@@ -162,7 +163,7 @@ def test_split_bag_we_write_reads_back_with_rosbags(store, tmp_path):
     overhead = (tmp_path / "empty.mcap").stat().st_size
     for f in files:
         with BagReader(f) as one:
-            assert one.message_count > 0 and one.size < 8_000 + overhead + 2_500
+            assert one.message_count > 0 and one.size < 8_000 + overhead + 5_000
     with BagReader(bag) as ours:
         assert [(m.topic, m.log_time_ns, m.data) for m in ours.raw_messages()] == got
 
