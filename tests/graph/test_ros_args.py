@@ -116,10 +116,12 @@ def test_ros_args_namespace_and_p_set_the_controller(probe, ros_env):
 
 
 def test_bridge_parameters_read_only_and_validated(probe, ros_env, tmp_path):
-    """Start-up parameters are read-only (refused, saying so); a bad fail-safe name is refused
-    naming the allowed values; a changeable one is applied."""
+    """``--params-file`` sets start-up parameters; they are read-only (refused, saying so); a
+    bad fail-safe name is refused naming the allowed values; a changeable one is applied."""
+    params = tmp_path / "bridge.yaml"
+    params.write_text("/t2/servo_bridge:\n  ros__parameters:\n    watchdog_ms: 250\n")
     proc = _start(ros_env, "bridge", "--port", str(tmp_path / "no-such-port"),
-                  "--ros-args", "-r", "__ns:=/t2", "-p", "watchdog_ms:=250")
+                  "--ros-args", "-r", "__ns:=/t2", "--params-file", str(params))
     try:
         node = "/t2/servo_bridge"
         assert probe.get(node, "watchdog_ms") == [250]
@@ -175,3 +177,16 @@ def test_two_namespaced_graphs_side_by_side(probe, ros_env, tmp_path):
         assert not any(name.startswith("/robot") for name in topics), topics
         cfg = [m.data for _, m, _ in BagReader(tmp_path / f"{ns}.mcap").messages("/sandswim/run_config")]
         assert f"frequency: {f}" in cfg[0]
+
+
+@pytest.mark.parametrize("argv, own, ros", [
+    (["controller", "--frames", "5"], ["controller", "--frames", "5"], []),
+    (["controller", "--ros-args", "-r", "__ns:=/a", "-p", "f:=1"], ["controller"],
+     ["--ros-args", "-r", "__ns:=/a", "-p", "f:=1", "--"]),
+    (["bridge", "--ros-args", "--params-file", "p.yaml", "--", "--port", "/dev/x"],
+     ["bridge", "--port", "/dev/x"], ["--ros-args", "--params-file", "p.yaml", "--"]),
+])
+def test_split_ros_args(argv, own, ros):
+    from sandswim_ros.node_util import split_ros_args
+
+    assert split_ros_args(argv) == (own, ros)

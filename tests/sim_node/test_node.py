@@ -27,9 +27,14 @@ class Watch:
 
         self.body, self.joints, self.clock, self.segs, self.diag = [], [], [], [], []
         self.images = []
+        self.infos = []
         q = T.qos_for
         self.node.create_subscription(Image, T.CAMERA_IMAGE, lambda m: self.images.append(
             (m.width, m.height, m.encoding, len(m.data))), q(T.CAMERA_IMAGE))
+        from sensor_msgs.msg import CameraInfo
+
+        self.node.create_subscription(CameraInfo, T.CAMERA_INFO, self.infos.append,
+                                      q(T.CAMERA_INFO))
         self.node.create_subscription(PoseStamped, T.SIM_BODY_POSE,
                                       lambda m: self.body.append((m.pose.position.x,
                                                                   m.pose.position.y)),
@@ -111,6 +116,11 @@ def test_controller_drives_the_simulated_robot_over_topics(ros_context, tmp_path
 
     c = yaml.safe_load(calib.read_text())
     assert len(c["image_points"]) >= 4 and c["marker_height"] == cfg.robot.mast_height
+    # CameraInfo with the images: the lens of the calibration file, frame "camera"
+    assert len(watch.infos) > 100
+    info = watch.infos[-1]
+    assert (info.width, info.height, info.header.frame_id) == (320, 180, "camera")
+    assert list(info.k) == [v for row in c["camera_matrix"] for v in row]
 
 
 def test_hardware_in_the_loop_through_the_emulated_microcontroller(ros_context, tmp_path):
