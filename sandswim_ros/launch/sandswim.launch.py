@@ -60,7 +60,8 @@ def plan(values: dict[str, str]):
                            record=values["record"] or None, direct=flag[values["direct"].lower()],
                            no_camera=flag[values["no_camera"].lower()],
                            image_size=values["image_size"],
-                           calibration=values["calibration"] or None, effect=[])
+                           calibration=values["calibration"] or None, effect=[],
+                           log_dir=None, ready_timeout=180.0, link_timeout=10.0)
     cfg = load_config(values["config"] or None)
     check_wave(cfg.wave, cfg.servo)
     workdir = Path(tempfile.mkdtemp(prefix="sandswim-launch-"))
@@ -76,7 +77,8 @@ def plan(values: dict[str, str]):
 def _start(nodes, i: int):
     """Start node ``i`` once node ``i - 1`` is ready, then go on with the rest."""
     def step(context):
-        if i > 0 and nodes[i - 1].ready is not None and not nodes[i - 1].ready():
+        ready = getattr(nodes[i - 1], "ready", None) if i > 0 else None
+        if callable(ready) and not ready():
             return [TimerAction(period=READY_POLL_S, actions=[OpaqueFunction(function=step)])]
         node = nodes[i]
         actions = [ExecuteProcess(cmd=[_sandswim(), *node.args], name=node.name, output="screen",

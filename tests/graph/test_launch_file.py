@@ -84,7 +84,7 @@ def test_launch_starts_the_run_node_list_in_order(launch_module, tmp_path, monke
     def build(args, cfg_path, workdir):
         nodes = real_build(args, cfg_path, workdir)
         for n in nodes:   # readiness the stand-in clock controls: ready after 3 polls
-            if n.ready is not None:
+            if callable(getattr(n, "ready", None)):
                 n.ready = lambda name=n.name: ready_after[name] <= 0
         return nodes
 
@@ -101,7 +101,8 @@ def test_launch_starts_the_run_node_list_in_order(launch_module, tmp_path, monke
     cfg_path = started[0][1][started[0][1].index("--config") + 1]
     want = real_build(SimpleNamespace(robot="sim", port=None, record=values["record"], direct=False,
                                       no_camera=False, image_size="640x360", calibration=None,
-                                      effect=[]), cfg_path, str(tmp_path / "unused"))
+                                      effect=[], log_dir=None, ready_timeout=180.0,
+                                      link_timeout=10.0), cfg_path, str(tmp_path / "unused"))
     strip = lambda cmd: [a for a in cmd if "sandswim-launch-" not in a and "unused" not in a]  # noqa: E731
     assert [strip(c[:-len(ns)]) for _, c in started[1:]] == [strip(n.args) for n in want]
 
