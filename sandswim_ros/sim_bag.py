@@ -231,7 +231,8 @@ def run_config_yaml(cfg, physics: str, effects, frequency: float) -> str:
 
 def _warm_up_bag_writing() -> None:
     """Pay the once-per-process cost of bag writing (imports of the MCAP, compression and YAML
-    libraries; message definitions and QoS text of every contract topic: ~0.1 s) before the
+    libraries; message definitions and QoS text of every contract topic; the camera model and the
+    CameraInfo encoder of the scene) before the
     runs, by writing a throwaway bag with every topic registered, so that ``bag_wall_time_s`` of
     the first run is what a bag costs (like the numba warm-up for ``wall_time_s``)."""
     import tempfile
@@ -243,6 +244,10 @@ def _warm_up_bag_writing() -> None:
         with BagWriter(Path(tmp) / "warm.mcap") as w:
             for topic in T.TOPICS:
                 w.add_topic(topic)
+    # the scene's once-per-process costs: the camera model (OpenCV) and the rosbags type store
+    from sim_node.render import Camera
+
+    camera_info_cdr(Camera.default_for(None))
 
 
 def write_sim_bag(path: Path, res, commands_t, commands, config_yaml: str, camera=None) -> dict:
