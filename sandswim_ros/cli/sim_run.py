@@ -37,7 +37,8 @@ NAME=VALUE sets the effect's main parameter, NAME.PARAM=VALUE any parameter. Kno
 
 Writes DIR/sim_f<F>Hz.mcap per frequency (rosbag2 MCAP: /sandswim/run_config, /joint_commands,
 /joint_states, /tracking/head, /tracking/tail, /sim/segment_poses, /sim/joint_torques,
-/sim/body_pose, /clock) and DIR/summary.json (per run: frequency Hz, speed m/s, eta,
+/sim/body_pose, /clock, /tf (container -> body -> segment_1..N -> marker_head/marker_tail),
+/tf_static (container -> camera), /camera/camera_info) and DIR/summary.json (per run: frequency Hz, speed m/s, eta,
 wavelength m, torque_amplitude per joint N m, wall_time_s (simulation), sim_time_s; also
 bag_wall_time_s, lateral_speed, amplitude_ratio, torque_peak, max_residual) and the eta fit.
 """
@@ -47,7 +48,8 @@ NODE_DESCRIPTION = """\
 Run the simulated robot as a ROS 2 node with the physical robot's topics (CONTRACT §3): it takes
 /joint_commands (or the serial stream through the emulated microcontroller) and publishes
 /joint_states, /clock (sim time), /sim/segment_poses, /sim/joint_torques, /sim/body_pose,
-/diagnostics and, with --render, /camera/image_raw. Effects as for sim-run:
+/diagnostics and, with --render, /camera/image_raw and /camera/camera_info (/tf where tf2_msgs
+is installed). Standard ROS arguments follow --ros-args. Effects as for sim-run:
 {effects}
 """
 
