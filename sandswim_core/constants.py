@@ -47,3 +47,7 @@ def servo_max_speed(model: str, supply_voltage: float) -> float:
 
 #: CD4017 decade counter: outputs Q0..Q9, Q0 is the idle output, so at most 9 servo channels.
 CD4017_MAX_CHANNELS = 9
+
+#: The lab's container (CONTRACT §2): x along the long side, y across, metres.
+CONTAINER_LENGTH_M = 1.10
+CONTAINER_WIDTH_M = 0.36

@@ -28,12 +28,16 @@ from typing import Sequence
 
 import numpy as np
 
-from .candidates import (Candidate, CompositeCandidate, EffectCandidate, Fit, Problem,
-                         default_library)
+from sim_node.effects import REGISTRY
+
+from .candidates import Candidate, CompositeCandidate, EffectCandidate
+from .library import default_library
 from .locate import (Location, compare_runs, excess, locate,
                      mismatch_threshold)
 from .recording import Recording, RecordingError
-from .replay import POST_EFFECTS, Replayer
+from .problem import Problem
+from .replay import Replayer
+from .search import Fit
 
 log = logging.getLogger(__name__)
 
@@ -110,7 +114,7 @@ def diagnose(recordings: Sequence[Recording], library: Sequence[Candidate] | Non
              compositions: bool = True, workers: int | None = None) -> Diagnosis:
     """Diagnose ``recordings`` (runs of the same robot) against the nominal model.
 
-    ``library``: candidate objects (default :func:`sim2real.candidates.default_library`,
+    ``library``: candidate objects (default :func:`sim2real.library.default_library`,
     without the names in ``exclude``); ``physics``: the simulator's "rft" or "dem";
     ``progress``: optional callable(str) told of each step (the CLI's progress bar);
     ``workers``: simulator processes (default: the CPU cores available, at most 4)."""
@@ -142,14 +146,14 @@ def diagnose(recordings: Sequence[Recording], library: Sequence[Candidate] | Non
     tell(f"screening ({workers} worker{'s' if workers > 1 else ''})")
     problem.replayer.set_workers(workers)
     try:
-        problem.evaluate_many([fx for c in lib if c.name not in POST_EFFECTS
+        problem.evaluate_many([fx for c in lib if not _shortcut(c)
                                for fx in c.screening_effects()])
         for c in lib:
             tell(f"fit {c.name} (screening)")
             fits[c.name] = c.score(problem, c.fit(problem, n_refine=0))
-        physical = [c for c in lib if c.name not in POST_EFFECTS and c.refine]
+        physical = [c for c in lib if not _shortcut(c) and c.refine]
         top = sorted(physical, key=lambda c: fits[c.name].chi2)[:REFINE_TOP if significant else 1]
-        for c in [c for c in lib if c.name in POST_EFFECTS] + top:
+        for c in [c for c in lib if _shortcut(c)] + top:
             tell(f"fit {c.name}")
             fits[c.name] = c.score(problem, c.fit(problem))
         ranked = sorted(fits.values(), key=lambda f: f.heldout_error_after)
@@ -213,6 +217,12 @@ def diagnose(recordings: Sequence[Recording], library: Sequence[Candidate] | Non
     log.info("diagnosis: %s in %.1f s (%d simulations)", dx.report_dict()["selected"],
              dx.timings["total_s"], problem.replayer.n_sims)
     return dx
+
+
+def _shortcut(c: Candidate) -> bool:
+    """A candidate whose effect is applied to cached replays (cheap: always refined)."""
+    model = REGISTRY.get(c.name)
+    return bool(model is not None and model.shortcut)
 
 
 def _residual_significant(fit: Fit, problem: Problem) -> bool:

@@ -21,7 +21,7 @@ import numpy as np
 
 from sim_node.effects import Effect
 
-from .candidates import Problem
+from .problem import Problem
 from .observables import (Difference, FLOORS, analysis_window, compare, estimate_delay,
                           run_observables)
 from .replay import residual

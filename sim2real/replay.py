@@ -5,12 +5,12 @@ The physics and the effects are the simulator's (:func:`sim_node.simulate.simula
 and tail markers at the recording's tracking times, caches runs (fits call it many times with the
 same effects) and aligns the prediction to the measurement:
 
-* Two effects act after the physics and are applied to a cached run instead of re-simulating
-  (``fast=True``, used inside fits): ``command_latency`` is a pure time shift of the whole
-  motion (the robot starts at rest in the pose the first command holds, so a delayed run is the
-  nominal run ``delay`` s later), ``camera_scale`` scales the markers about the camera's ground
-  point. ``fast=False`` passes every effect to the simulator (final replays; the tests check
-  that both agree).
+* Effects with a shortcut (``shortcut = True`` in :mod:`sim_node.effects`: today
+  ``command_latency``, a pure time shift of the whole motion, and ``camera_scale``, a scaling of
+  the markers about the camera's ground point) are applied to a cached run instead of
+  re-simulating (``fast=True``, used inside fits), by the effect's own
+  :func:`sim_node.effects.after_simulation`. ``fast=False`` passes every effect to the simulator
+  (final replays; the tests check that both agree).
 * :func:`rigid_align`: the real robot is placed by hand, so each run's prediction is moved by
   the rigid motion (rotation + translation in the plane) that best fits the measured markers
   before residuals are taken. The physics is invariant under it (no walls are modelled).
@@ -37,20 +37,18 @@ from typing import Iterable, Sequence
 import numpy as np
 
 from sandswim_core.constants import FRAME_PERIOD_S
-from sim_node.effects import CAMERA_GROUND_POINT, Effect
+from sim_node.effects import Effect, after_simulation, split_shortcuts
 from sim_node.simulate import simulate
 
 from .recording import Recording
 
-#: Integration step (s) for fitting: the simulator's markers move < 0.01 mm from the 1 ms
-#: default at 0.5-2 Hz (measured), far below tracking noise, at about 60 % of the cost
-#: (4 ms is faster still, and no longer diverges with saturated servos since the solver fix,
-#: but moves markers by up to 1 mm: tests/sim2real/test_sim2real_core.py allows 0.2 mm).
+#: Integration step (s) for fitting: half the simulator's default (``sim_node.simulate.
+#: DEFAULT_DT``, 4 ms), which synthetic recordings are made with; a replay of a recording's own
+#: commands at this step matches it to < 0.1 mm rms (tests/sim2real/test_sim2real_core.py), far
+#: below tracking noise.
 FIT_DT = 0.002
 #: Output spacing (s) of replays; markers are interpolated from it to the tracking times.
 OUTPUT_DT = 0.005
-#: Effects applied to a cached run instead of being simulated (see module docstring).
-POST_EFFECTS = ("command_latency", "camera_scale")
 #: Finished runs kept process-wide (about 30 kB each for a 3.5 s run at OUTPUT_DT).
 SHARED_CACHE_SIZE = 4096
 _SHARED: "OrderedDict[tuple, _Raw]" = OrderedDict()
@@ -197,7 +195,7 @@ class Replayer:
         on ``workers`` processes when there are several (set by :meth:`set_workers`)."""
         todo, seen = [], set()
         for i, fx in jobs:
-            fx = [e for e in fx if e.name not in POST_EFFECTS]
+            fx = split_shortcuts(fx)[0]
             key = (i, effect_key(fx))
             if key in seen or self._lookup(key) is not None:
                 continue
@@ -240,15 +238,12 @@ class Replayer:
             raw = self.raw(i, effects)
             return Prediction(_sample(raw, self.recordings[i].head_t, raw.head),
                               _sample(raw, self.recordings[i].tail_t, raw.tail))
-        sim_fx = [e for e in effects if e.name not in POST_EFFECTS]
+        sim_fx, shortcuts = split_shortcuts(effects)
         raw = self.raw(i, sim_fx)
-        delay = sum(float(e.params["delay"]) for e in effects if e.name == "command_latency")
         rec = self.recordings[i]
-        head = _sample(raw, rec.head_t - delay, raw.head)
-        tail = _sample(raw, rec.tail_t - delay, raw.tail)
-        for e in effects:
-            if e.name == "camera_scale":
-                head, tail = camera_scale(head, e.params), camera_scale(tail, e.params)
+        head, tail = after_simulation(shortcuts,
+                                      lambda t, which: _sample(raw, t, getattr(raw, which)),
+                                      rec.head_t, rec.tail_t)
         return Prediction(head, tail)
 
 
@@ -256,13 +251,6 @@ def _sample(raw: _Raw, t: np.ndarray, xy: np.ndarray) -> np.ndarray:
     """Linear interpolation of a run's markers at times ``t`` (before t = 0: the start pose)."""
     tq = np.clip(t, raw.t[0], raw.t[-1])
     return np.stack([np.interp(tq, raw.t, xy[:, 0]), np.interp(tq, raw.t, xy[:, 1])], axis=1)
-
-
-def camera_scale(xy: np.ndarray, params) -> np.ndarray:
-    """Marker positions scaled by ``params['scale']`` about the camera ground point (m)."""
-    c = np.array([params.get("center_x", CAMERA_GROUND_POINT[0]),
-                  params.get("center_y", CAMERA_GROUND_POINT[1])])
-    return c + float(params["scale"]) * (xy - c)
 
 
 @dataclass

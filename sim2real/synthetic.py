@@ -1,8 +1,8 @@
 """Synthetic "real" recordings (sim-to-sim): the simulator with a known effect plus tracking noise.
 
 Used by the tests, ``bench/confusion.py`` and ``bench/diagnose_speed.py``: the recording is made
-at the simulator's default fidelity (1 ms step), tracked at the camera rate, with Gaussian
-tracking noise added; optionally a disturbance the effect library does not know (a sinusoidal
+at the simulator's default fidelity (``sim_node.simulate.DEFAULT_DT``, a 4 ms step), tracked at
+the camera rate, with Gaussian tracking noise added; optionally a disturbance the effect library does not know (a sinusoidal
 lateral wobble of the tracked markers) to check that the diagnosis says "unexplained".
 """
 from __future__ import annotations
@@ -78,19 +78,3 @@ def render_run(frequency: float, cycles: int = 3, effects: Iterable[Effect] = ()
     frames = [(float(t), ren.render(pose, float(t))) for t, pose in zip(res.t, res.segment_pose)]
     return cfg, ct, cm, frames, ren.calibration_dict()
 
-
-def make_tracked_recording(frequency: float, cycles: int = 3, effects: Iterable[Effect] = (),
-                           seed: int = 0, cfg: RunConfig | None = None,
-                           resolution: tuple[int, int] = (480, 270),
-                           name: str | None = None) -> Recording:
-    """End to end: :func:`render_run`, then the tracker (tracking.pipeline) on the frames; the
-    tracked markers are the recording (the tracker's own noise and biases, no added noise)."""
-    from tracking.calibration import from_mapping  # noqa: PLC0415 - OpenCV
-
-    from .tracked import track_images  # noqa: PLC0415
-
-    cfg, ct, cm, frames, calib_map = render_run(frequency, cycles, effects, seed, cfg, resolution)
-    ht, h, tt, tl = track_images(frames, from_mapping(calib_map), cfg)
-    return Recording(name or f"f{frequency:g}Hz", cfg, ct, cm, ht, h, tt, tl,
-                     meta={"frequency": float(frequency), "truth": [e.to_dict() for e in effects],
-                           "tracked": True})

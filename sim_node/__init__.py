@@ -3,7 +3,7 @@
 Public API (no ROS imports; ``sim_node.node`` is the ROS adapter)::
 
     from sim_node.simulate import simulate, Simulator, SimResult
-    from sim_node.effects import effect, parse_effects, EFFECTS
+    from sim_node.effects import effect, parse_effects, REGISTRY
     from sim_node.metrics import run_metrics
     from sim_node.runs import wave_commands, run_wave
     from sim_node.theory import smooth_body_eta

@@ -28,7 +28,7 @@ from sandswim_core.constants import FRAME_PERIOD_S
 from sandswim_core.errors import ConfigError, UserError
 
 from . import kernel
-from .effects import Effect, EffectSet, apply_effects
+from .effects import Effect, Knobs, apply_effects
 from .model import DEFAULT_BODY_ELEMENTS, Body, RFTMedium, body_from_config, medium_from_preset
 
 #: Integration step (s): 5 per servo frame. Against a 0.5 ms step: eta within 0.01 %, torque
@@ -137,18 +137,18 @@ class Simulator:
             raise ConfigError(f"dt = {dt!r}: must be in [1e-05, {FRAME_PERIOD_S}] s")
         self.cfg = cfg
         self.effects = list(effects or [])
-        self.fx: EffectSet = apply_effects(self.effects, cfg.wave.motors)
+        #: the physics as the effects leave it (sim_node.effects.Knobs)
+        self.knobs: Knobs = apply_effects(self.effects, cfg.wave.motors, Knobs.from_config(cfg))
         self.body = body_from_config(cfg, body_elements)
         base = medium or medium_from_preset(cfg.medium.preset, cfg.robot.depth, cfg.robot.height)
-        self.medium = RFTMedium(base.C_S, base.C_F * self.fx.friction_scale, base.C_L,
+        self.medium = RFTMedium(base.C_S, base.C_F * self.knobs.friction_scale, base.C_L,
                                 base.cot_gamma0, base.name)
         self.dt = float(dt)
-        self.tau = float(cfg.servo.time_constant)
-        self.max_speed = float(self.fx.max_speed if self.fx.max_speed is not None
-                               else cfg.servo.max_speed)
+        self.tau = float(self.knobs.time_constant)
+        self.max_speed = float(self.knobs.max_speed)
         n = self.body.n_motors
         self.offsets = np.zeros(n)
-        for j, off in self.fx.offsets:
+        for j, off in self.knobs.offsets.items():
             self.offsets[j - 1] = off
         self.ext_seg, self.ext_s = _tether_point(self.body)
         self._coeffs = self.medium.as_array()
@@ -183,7 +183,7 @@ class Simulator:
 
     def effective_commands(self, commands_t: np.ndarray, commands: np.ndarray):
         """The commands as the servos see them: delayed by the latency, offsets added."""
-        return (np.asarray(commands_t, float) + self.fx.delay,
+        return (np.asarray(commands_t, float) + self.knobs.delay,
                 np.asarray(commands, float) + self.offsets)
 
     def advance(self, t_end: float, commands_t: np.ndarray, commands: np.ndarray,
@@ -206,8 +206,8 @@ class Simulator:
         o_res = np.zeros(k)
         kernel.run(self.t, self.servo, self.joint, self.head_pose, self.twist,
                    np.ascontiguousarray(cmd_t), np.ascontiguousarray(cmd), float(t_end),
-                   self.dt, self.tau, self.max_speed, self.fx.backlash, self.fx.torque_limit,
-                   self.fx.tether, self.ext_seg, self.ext_s, self.body.seg_len, self.body.gl_s,
+                   self.dt, self.tau, self.max_speed, self.knobs.backlash, self.knobs.torque_limit,
+                   self.knobs.tether, self.ext_seg, self.ext_s, self.body.seg_len, self.body.gl_s,
                    self.body.gl_w,
                    self.body.motor_joint, self._coeffs, kernel.EPS_REL,
                    out_t, o_joint, o_pose, o_torque, o_rate, o_res, self.stats,
@@ -223,12 +223,8 @@ class Simulator:
 
     def markers(self, seg_pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Head and tail marker ground points (T, 2) as the camera measures them."""
-        head = seg_pose[:, 0, :2]
-        tail = seg_pose[:, -1, :2]
-        if self.fx.camera_scale != 1.0:
-            c = np.asarray(self.fx.camera_center)
-            head = c + self.fx.camera_scale * (head - c)
-            tail = c + self.fx.camera_scale * (tail - c)
+        head = self.knobs.measure(seg_pose[:, 0, :2])
+        tail = self.knobs.measure(seg_pose[:, -1, :2])
         return head.copy(), tail.copy()
 
 

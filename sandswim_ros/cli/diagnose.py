@@ -54,14 +54,15 @@ def run(args) -> int:
     from sandswim_core.errors import UserError
     from sandswim_ros.bag import load_run
     from sim2real import diagnose, from_run_data, write_report
-    from sim2real.candidates import EXPLANATIONS
+    from sim2real.library import effect_names
 
     log = logging.getLogger("sandswim.diagnose")
     exclude = [e.strip() for e in args.exclude.split(",") if e.strip()]
-    unknown = [e for e in exclude if e not in EXPLANATIONS]
+    known = effect_names()
+    unknown = [e for e in exclude if e not in known]
     if unknown:
         raise UserError(f"--exclude: unknown effect(s) {', '.join(unknown)}; known: "
-                        f"{', '.join(EXPLANATIONS)}")
+                        f"{', '.join(known)}")
     if args.workers is not None and args.workers < 1:
         raise UserError(f"--workers = {args.workers}: must be >= 1")
     recs = []

@@ -9,7 +9,8 @@ import pytest
 
 from sandswim_core.config import default_config
 from sim2real import Recording, RecordingError, Replayer, residual
-from sim2real.candidates import ParamSpec, parabolic_min, profile_ci
+from sim2real.coords import ParamSpec
+from sim2real.search import parabolic_min, profile_ci
 from sim2real.observables import estimate_delay, noise_sigma, run_observables
 from sim2real.replay import Alignment, Prediction, rigid_align
 from sim2real.synthetic import make_recording
@@ -22,7 +23,7 @@ def rec():
 
 
 def test_noise_is_estimated_from_the_data(rec):
-    from sim2real.candidates import Problem
+    from sim2real.problem import Problem
 
     for sigma, seed in ((0.0003, 5), (0.001, 6)):
         noisy = make_recording(1.5, cycles=2, noise=sigma, seed=seed)
@@ -57,7 +58,7 @@ def test_post_physics_shortcut_matches_the_simulator(rec, fx):
 def test_replay_of_own_commands_matches_the_recording(rec):
     rp = Replayer([rec])
     res = residual(rec, rp.predict(0, []))
-    assert math.sqrt(res.mean_sq) < 1e-4     # fit step vs the recording's 1 ms step
+    assert math.sqrt(res.mean_sq) < 1e-4     # fit step (2 ms) vs the recording's 4 ms step
     assert abs(res.alignment.angle) < 1e-3
 
 

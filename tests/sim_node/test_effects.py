@@ -6,7 +6,7 @@ import pytest
 
 from sandswim_core.config import default_config
 from sandswim_core.errors import UserError
-from sim_node.effects import EFFECTS, EffectError, apply_effects, effect, parse_effects
+from sim_node.effects import REGISTRY, EffectError, apply_effects, effect, parse_effects
 from sim_node.runs import run_wave
 
 CFG = default_config()
@@ -102,7 +102,7 @@ def test_effects_compose(base):
 def test_every_contract_effect_is_known():
     for name in ("servo_speed_limit", "command_latency", "backlash", "joint_offset",
                  "tether_drag", "friction_scale", "camera_scale", "torque_limit"):
-        assert name in EFFECTS
+        assert name in REGISTRY
     assert effect("joint_offset", joint=2, offset=0.1).params == {"joint": 2, "offset": 0.1}
 
 
