@@ -182,7 +182,7 @@ def main(argv=None) -> int:
 
     from tqdm import tqdm
 
-    from controller.wave import eq3
+    from sandswim_core.wave import eq3
     from sandswim_core.config import default_config
     from servo_bridge.bridge import Heartbeat, ServoBridge
     from servo_bridge.calibration import ServoCalibration

@@ -27,10 +27,11 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from controller.shape import amplitude_for_ratio, amplitude_ratio  # noqa: E402
+from sandswim_core.wave import amplitude_for_ratio, amplitude_ratio  # noqa: E402
 from sandswim_core.config import default_config  # noqa: E402
 from sandswim_core.errors import UserError  # noqa: E402
-from sim_node.model import medium_from_preset, seed_body_config  # noqa: E402
+from sim_node.model import medium_from_preset  # noqa: E402
+from sim_node.robot import seed_body_config  # noqa: E402
 from sim_node.runs import run_wave  # noqa: E402
 from sim_node.simulate import DEFAULT_DT, warm_up  # noqa: E402
 from sim_node.theory import smooth_body_eta  # noqa: E402

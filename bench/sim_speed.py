@@ -25,10 +25,11 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from controller.shape import amplitude_for_ratio  # noqa: E402
+from sandswim_core.wave import amplitude_for_ratio  # noqa: E402
 from sandswim_core.config import default_config  # noqa: E402
 from sim_node.runs import run_duration, wave_commands  # noqa: E402
-from sim_node.simulate import Simulator, simulate, warm_up  # noqa: E402
+from sim_node.rft import RFTStepper as Simulator  # noqa: E402
+from sim_node.simulate import simulate, warm_up  # noqa: E402
 
 
 def physics_only(cfg, f: float, cycles: int, repeat: int = 3) -> dict:

@@ -14,8 +14,7 @@ import numpy as np
 from sandswim_core.config import Servo, Wave
 from sandswim_core.constants import servo_max_speed
 from sandswim_core.errors import SafetyError
-
-from .wave import peak_joint_speed
+from sandswim_core.wave import peak_joint_speed
 
 
 def speed_limit(servo: Servo) -> float:

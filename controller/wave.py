@@ -1,12 +1,10 @@
-"""The travelling wave of Eq. 3 and a live wave generator with ramps and continuous phase.
+"""A live generator of the travelling wave of Eq. 3, with ramps and continuous phase.
 
-Eq. 3 (seed paper): ``beta(i, t) = beta0 * sin(2*pi*xi*i/N - 2*pi*f*t)``, i = 1..N head to tail,
-a wave travelling from head to tail. Angles in rad, time in s, frequency in Hz.
-
-:class:`WaveGenerator` produces the same wave live: the phase ``phi`` advances at ``2*pi*f`` and
-is kept continuous when the frequency changes; the amplitude moves between values along a
-smooth ramp (ramp-in at start, ramp-out at stop, slews on change), so commanded angles never
-jump. All its methods take the time explicitly, so it runs on wall or simulated time alike.
+Eq. 3 itself, the ramp shape and the commanded shape (A/lambda <-> beta0) are
+:mod:`sandswim_core.wave`. :class:`WaveGenerator` produces that wave live: the phase ``phi``
+advances at ``2*pi*f`` and is kept continuous when the frequency changes; the amplitude moves
+between values along a smooth ramp (ramp-in at start, ramp-out at stop, slews on change), so
+commanded angles never jump. All its methods take the time explicitly, so it runs on wall or simulated time alike.
 """
 from __future__ import annotations
 
@@ -16,30 +14,8 @@ from enum import Enum
 
 import numpy as np
 
-TWO_PI = 2.0 * math.pi
-
-
-def spatial_phase(motors: int, periods: float) -> np.ndarray:
-    """The per-joint phase ``2*pi*xi*i/N`` (rad) for i = 1..N."""
-    i = np.arange(1, motors + 1, dtype=float)
-    return TWO_PI * periods * i / motors
-
-
-def eq3(t, motors: int, periods: float, frequency: float, amplitude: float) -> np.ndarray:
-    """Eq. 3 at time(s) ``t`` (s): array (..., N) of joint angles (rad), no ramp."""
-    t = np.asarray(t, dtype=float)[..., None]
-    return amplitude * np.sin(spatial_phase(motors, periods) - TWO_PI * frequency * t)
-
-
-def peak_joint_speed(frequency: float, amplitude: float) -> float:
-    """Peak commanded joint speed ``2*pi*f*beta0`` (rad/s) of Eq. 3."""
-    return TWO_PI * frequency * amplitude
-
-
-def smoothstep(x: float) -> float:
-    """C1-smooth ramp from 0 (x <= 0) to 1 (x >= 1): zero slope at both ends."""
-    x = min(max(x, 0.0), 1.0)
-    return x * x * (3.0 - 2.0 * x)
+from sandswim_core.wave import (TWO_PI, ramp_duration, smoothstep, spatial_phase,
+                                travelling_wave)
 
 
 @dataclass
@@ -97,7 +73,7 @@ class WaveGenerator:
 
     # -- time-explicit state changes -------------------------------------------------------
     def _ramp_duration(self) -> float:
-        return self.ramp_cycles / self.frequency if self.frequency > 0 else 0.0
+        return ramp_duration(self.frequency, self.ramp_cycles)
 
     def start(self, t: float) -> None:
         """Start the wave at time ``t`` with phase 0, ramping the amplitude in."""
@@ -171,5 +147,5 @@ class WaveGenerator:
         """Joint angles (rad) commanded at time ``t``, clamped to the servo limits."""
         if self.state == State.STOPPING and self._ramp.done(t):
             self.state = State.STOPPED
-        raw = self.current_amplitude(t) * np.sin(self._k - self.phase(t))
+        raw = travelling_wave(self.current_amplitude(t), self._k, self.phase(t))
         return np.clip(raw, self._lo, self._hi)

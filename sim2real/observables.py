@@ -2,9 +2,8 @@
 
 Everything here works on the head and tail marker tracks (container frame, m) and the commands:
 
-* :func:`noise_sigma`: tracking noise per coordinate (m) from the data's high-frequency residual
-  (third differences: a white noise of sigma gives var = 20 sigma^2, while the swimming motion,
-  a few Hz, contributes < 0.1 mm at 100 fps).
+* :func:`recording_sigma`: tracking noise per coordinate (m) from the data's high-frequency
+  residual (``sandswim_core.measures.noise_sigma``, third differences).
 * :func:`estimate_delay`: the command delay (s) that best aligns the nominal replay in time with
   the measurement (estimated first, before any effect is fitted).
 * :func:`run_observables`: forward speed, heading drift, head-tail distance, and per harmonic
@@ -21,6 +20,9 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+
+from sandswim_core import measures
+from sandswim_core.measures import Window, noise_sigma, whole_cycle_speed
 
 from .recording import Recording
 
@@ -39,39 +41,20 @@ FLOORS = {
 SIGMA_FLOOR = 0.0001
 
 
-def noise_sigma(xy: np.ndarray) -> float:
-    """Robust white-noise sigma (m per coordinate) of a track (T, 2) from third differences."""
-    d3 = np.diff(np.asarray(xy, float), n=3, axis=0).reshape(-1)
-    if d3.size < 4:
-        return SIGMA_FLOOR
-    mad = float(np.median(np.abs(d3 - np.median(d3))))
-    return max(1.4826 * mad / math.sqrt(20.0), SIGMA_FLOOR)
-
-
 def recording_sigma(rec: Recording) -> float:
     """Tracking noise (m per coordinate) of a recording: rms of the head and tail estimates."""
-    return math.sqrt(0.5 * (noise_sigma(rec.head) ** 2 + noise_sigma(rec.tail) ** 2))
-
-
-@dataclass(frozen=True)
-class Window:
-    """Whole cycles [t0, t1] s after the ramp."""
-
-    t0: float
-    t1: float
-    cycles: int
+    return math.sqrt(0.5 * (noise_sigma(rec.head, SIGMA_FLOOR) ** 2
+                            + noise_sigma(rec.tail, SIGMA_FLOOR) ** 2))
 
 
 def analysis_window(rec: Recording) -> Window:
     """The whole cycles after the ramp covered by the tracking (at least one cycle; if the
     run is shorter, the whole run)."""
-    f = rec.frequency
-    t0 = float(rec.config.wave.ramp_cycles) / f
-    span = rec.duration - t0
-    cycles = int(math.floor(span * f + 1e-6))
-    if cycles < 1:
+    win = measures.analysis_window(rec.duration, rec.frequency,
+                                   float(rec.config.wave.ramp_cycles))
+    if win.cycles < 1:
         return Window(0.0, rec.duration, 0)
-    return Window(t0, t0 + cycles / f, cycles)
+    return win
 
 
 def _interp(t: np.ndarray, tq: np.ndarray, xy: np.ndarray) -> np.ndarray:
@@ -127,8 +110,8 @@ def run_observables(rec: Recording, head: np.ndarray, tail: np.ndarray,
         floor, unit = FLOORS[kind]
         obs[name] = Observable(name, float(value), float(math.hypot(se, floor)), unit, kind)
 
-    disp = mid[-1] - mid[0]
-    add("forward_speed", float(disp @ u) / dur, sigma / dur, "forward_speed")
+    add("forward_speed", whole_cycle_speed(mid[-1] - mid[0], hm, dur)[0], sigma / dur,
+        "forward_speed")
     length = float(np.mean(np.linalg.norm(body, axis=1)))
     sig_head = math.sqrt(2) * sigma / max(length, 1e-3)
     if win.cycles >= 2:

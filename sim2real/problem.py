@@ -12,9 +12,10 @@ from typing import Sequence
 
 import numpy as np
 
+from sandswim_core.measures import noise_sigma
 from sim_node.effects import Effect
 
-from .observables import noise_sigma, recording_sigma
+from .observables import SIGMA_FLOOR, recording_sigma
 from .recording import Recording
 from .replay import Replayer, effect_key, residual
 
@@ -60,7 +61,8 @@ class Problem:
             return raw
         if not (np.all(np.isfinite(res.head)) and np.all(np.isfinite(res.tail))):
             return raw
-        rs = math.sqrt(0.5 * (noise_sigma(res.head) ** 2 + noise_sigma(res.tail) ** 2))
+        rs = math.sqrt(0.5 * (noise_sigma(res.head, SIGMA_FLOOR) ** 2
+                              + noise_sigma(res.tail, SIGMA_FLOOR) ** 2))
         return min(raw, rs)
 
     @property

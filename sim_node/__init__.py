@@ -2,7 +2,8 @@
 
 Public API (no ROS imports; ``sim_node.node`` is the ROS adapter)::
 
-    from sim_node.simulate import simulate, Simulator, SimResult
+    from sim_node.simulate import simulate, SimResult
+    from sim_node.backends import make_stepper      # RFT or DEM as a stepper (the ROS node)
     from sim_node.effects import effect, parse_effects, REGISTRY
     from sim_node.metrics import run_metrics
     from sim_node.runs import wave_commands, run_wave

@@ -17,6 +17,8 @@ import math
 import numpy as np
 from numba import njit
 
+from .robot import servo_step
+
 #: Regularising speed relative to the shape's speed scale: the law turns viscous below
 #: EPS_REL * (body length * fastest joint rate), far below the speeds that matter (1e-4:
 #: eta and torques as with 1e-5 to 5 digits, and Newton crosses the kink of an element near
@@ -255,27 +257,6 @@ def _system(x, rates_fixed, passive, targets, h, px, py, seg_len, gl_s, gl_w, co
 
 
 @njit(cache=True)
-def chain_wrench(u, w, om, rates, h, px, py, seg_len, gl_s, gl_w, coeffs, eps,
-                 ext_fx, ext_fy, ext_seg, ext_s, torques):
-    """Net medium + external force (Fx, Fy) N and moment Mz (N m) about the head tip, head frame.
-
-    ``rates`` (M-1,) fine joint rates (rad/s); the head frame moves with twist (u, w, om).
-    Each segment is integrated with the quadrature nodes ``gl_s`` and weights ``gl_w``
-    (fractions of the segment length, from its proximal end). An external force (ext_fx,
-    ext_fy) N acts ``ext_s`` m behind the proximal end of segment ``ext_seg``. ``torques``
-    (M-1,) is filled with the joint torques (N m): the torque joint j's motor exerts on the
-    distal part (segments j+1..), equal and opposite to the moment of the forces on that part
-    about the joint.
-    """
-    x = np.array([u, w, om])
-    res = np.zeros(3)
-    jac = np.zeros((3, 3))
-    _system(x, rates, np.zeros(0, dtype=np.int64), np.zeros(0), h, px, py, seg_len, gl_s, gl_w,
-            coeffs, eps, ext_fx, ext_fy, ext_seg, ext_s, 1.0, 1.0, torques, res, jac, False)
-    return res[0], res[1], res[2]
-
-
-@njit(cache=True)
 def _solve_linear(a, b):
     """Solve a x = b by Gaussian elimination with partial pivoting (small dense systems;
     numba's np.linalg.solve needs SciPy's LAPACK, this keeps the dependency list short)."""
@@ -508,24 +489,6 @@ def _tangent_predict(twist, rates_old, rates_new, h, px, py, seg_len, gl_s, gl_w
     for i in range(3):
         x0[i] = twist[i] + dx[i]
     return True
-
-
-@njit(cache=True)
-def servo_step(s, target, dt, tau, vmax):
-    """Exact step of the reference servo (CONTRACT §6): ds/dt = clamp((target-s)/tau, +-vmax)."""
-    err = target - s
-    a = abs(err)
-    sg = 1.0 if err >= 0.0 else -1.0
-    if tau <= 0.0:
-        return s + sg * min(a, vmax * dt)
-    knee = vmax * tau
-    if a > knee:
-        t1 = (a - knee) / vmax            # time spent at the speed limit
-        if t1 >= dt:
-            return s + sg * vmax * dt
-        s = s + sg * (a - knee)
-        return s + sg * knee * (1.0 - math.exp(-(dt - t1) / tau))
-    return s + err * (1.0 - math.exp(-dt / tau))
 
 
 @njit(cache=True)

@@ -6,35 +6,27 @@ axis of the points, cycle average); ``eta = v / (f * lambda)``.
 """
 from __future__ import annotations
 
-import math
 from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from sandswim_core import measures
 from sandswim_core.errors import UserError
 from sandswim_core.kinematics import cycle_shape
+from sandswim_core.measures import Window, wave_efficiency, whole_cycle_speed
+from sandswim_core.wave import CYCLE_SAMPLES
 
-from .simulate import SimResult
-
-
-@dataclass(frozen=True)
-class Window:
-    """Whole cycles [t0, t1] (s) of a run used for the measures."""
-
-    t0: float
-    t1: float
-    cycles: int
+from .robot import SimResult
 
 
 def analysis_window(t: np.ndarray, frequency: float, ramp_cycles: float) -> Window:
-    """The whole cycles after the ramp that fit in the samples ``t`` (s)."""
-    t0 = ramp_cycles / frequency
-    span = float(t[-1]) - t0
-    cycles = int(math.floor(span * frequency + 1e-6))
-    if cycles < 1:
+    """The whole cycles after the ramp that fit in the samples ``t`` (s); at least one."""
+    win = measures.analysis_window(float(t[-1]), frequency, ramp_cycles)
+    if win.cycles < 1:
+        span = float(t[-1]) - win.t0
         raise UserError(f"run too short for the measures: {span:.3f} s after the ramp holds no "
                         f"whole cycle at {frequency:g} Hz (need >= {1 / frequency:.3f} s)")
-    return Window(t0, t0 + cycles / frequency, cycles)
+    return win
 
 
 def _at(t: np.ndarray, y: np.ndarray, tq: float) -> np.ndarray:
@@ -51,10 +43,7 @@ def forward_speed(t: np.ndarray, body_xy: np.ndarray, heading: np.ndarray,
     d = _at(t, body_xy, win.t1) - _at(t, body_xy, win.t0)
     sel = (t >= win.t0) & (t <= win.t1)
     hm = float(np.mean(heading[sel]))
-    fwd = d[0] * math.cos(hm) + d[1] * math.sin(hm)
-    lat = -d[0] * math.sin(hm) + d[1] * math.cos(hm)
-    dur = win.t1 - win.t0
-    return fwd / dur, lat / dur
+    return whole_cycle_speed(d, hm, win.t1 - win.t0)
 
 
 def chain_points(seg_pose: np.ndarray, seg_len: float) -> np.ndarray:
@@ -66,8 +55,8 @@ def chain_points(seg_pose: np.ndarray, seg_len: float) -> np.ndarray:
     return np.concatenate([front, back[..., -1:, :]], axis=-2)
 
 
-#: Shapes sampled per cycle for the cycle averages of A and lambda (as controller.shape).
-SHAPE_SAMPLES_PER_CYCLE = 64
+#: Shapes sampled per cycle for the cycle averages of A and lambda (as the commanded shape).
+SHAPE_SAMPLES_PER_CYCLE = CYCLE_SAMPLES
 
 
 def shape_measures(seg_pose: np.ndarray, seg_len: float, periods: float, t: np.ndarray,
@@ -122,7 +111,7 @@ def run_metrics(res: SimResult, frequency: float | None = None,
     sel = (res.t >= win.t0) & (res.t <= win.t1)
     lam = shape["wavelength"]
     return RunMetrics(
-        frequency=f, speed=float(v), lateral_speed=float(vlat), eta=float(v / (f * lam)),
+        frequency=f, speed=float(v), lateral_speed=float(vlat), eta=float(wave_efficiency(v, f, lam)),
         wavelength=lam, amplitude=shape["amplitude"], amplitude_ratio=shape["ratio"],
         torque_amplitude=[float(a) for a in amp],
         torque_peak=float(np.abs(res.torque[sel]).max()), cycles=win.cycles,

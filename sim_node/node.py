@@ -41,7 +41,7 @@ from sandswim_ros import topics as T
 from sandswim_ros.node_util import OK, WARN, Diagnostics, declare_ranged
 
 from .effects import Effect
-from .simulate import Simulator, segment_poses
+from .backends import make_stepper
 
 #: Commands kept for the latency effect (s of history).
 HISTORY_S = 2.0
@@ -62,7 +62,8 @@ class SimNode(Node):
     def __init__(self, cfg: RunConfig, effects: list[Effect] | None = None, mode: str = "realtime",
                  input_: str = "topic", serial_link: str | None = None, render: bool = False,
                  image_size: tuple[int, int] = (640, 360), duration: float | None = None,
-                 lockstep_timeout: float = 0.5, calibration_out: str | None = None, **kwargs):
+                 lockstep_timeout: float = 0.5, calibration_out: str | None = None,
+                 physics: str = "rft", physics_options: dict | None = None, **kwargs):
         super().__init__("sim_robot", **kwargs)
         if mode not in ("realtime", "fast"):
             raise ValueError(f"mode = {mode!r}: realtime or fast")
@@ -71,7 +72,8 @@ class SimNode(Node):
         self.cfg = cfg
         self.mode = mode
         self.input = input_
-        self.sim = Simulator(cfg, effects)
+        # the physics backend (sim_node.backends): rft, or dem on a prepared bed
+        self.sim = make_stepper(physics, cfg, effects, **(physics_options or {}))
         self.names = T.joint_names(self.sim.n_joints)
         declare_ranged(self, "camera_fps", float(cfg.camera.fps), 1.0, 1000.0,
                        "rate of /clock, /joint_states, /sim/... and camera images (Hz)")
@@ -123,7 +125,7 @@ class SimNode(Node):
         # Sim time 0 = now, after the set-up (the renderer's background takes a second or two).
         self._wall0 = time.monotonic()
         self._epoch_ns = time.time_ns() if mode == "realtime" else 0
-        self._publish_sample(self.sim.state_sample(), 0)
+        self._publish_sample(self.sim.sample(), 0)
         self._wall_last_diag = time.monotonic()
         self._t_last_diag = 0.0
         self.get_logger().info(
@@ -192,7 +194,7 @@ class SimNode(Node):
         n_out = int(math.floor((target - self._next_out) / self.out_dt + 1e-9)) + 1
         out_t = self._next_out + self.out_dt * np.arange(max(n_out, 0))
         if ct.size == 0:   # nothing commanded yet: servos hold their neutral
-            ct, cm = np.zeros(1), self.sim.servo[None].copy() - self.sim.offsets
+            ct, cm = np.zeros(1), self.sim.holding_command()[None]
         s = self.sim.advance(target, ct, cm, out_t)
         with self._lock:
             self._t = target
@@ -210,7 +212,7 @@ class SimNode(Node):
         t = float(s["t"][0])
         ns = self._epoch_ns + int(round(t * 1e9))
         stamp = msgconv.ns_to_stamp(ns)
-        pose = segment_poses(self.sim.body, s["head_pose"], s["joint_angle"])[0]
+        pose = s["segment_pose"][0]
         self.pub_clock.publish(Clock(clock=stamp))
         self.pub_js.publish(msgconv.joint_state(self.names, s["joint_angle"][0], ns,
                                                 velocities=s["joint_rate"][0],

@@ -29,9 +29,9 @@ import cv2
 import numpy as np
 import yaml
 
-#: Container inner size (m): x along the long side, y across (CONTRACT §2).
-CONTAINER_LENGTH = 1.10
-CONTAINER_WIDTH = 0.36
+from sandswim_core.constants import CONTAINER_LENGTH_M as CONTAINER_LENGTH
+from sandswim_core.constants import CONTAINER_WIDTH_M as CONTAINER_WIDTH
+
 #: Default marker ball diameter (m) and mast diameter (m); a run config may override them with
 #: ``robot.marker_diameter`` / ``robot.mast_diameter`` (extra keys).
 MARKER_DIAMETER = 0.020

@@ -11,14 +11,16 @@ from typing import Iterable
 
 import numpy as np
 
-from controller.wave import WaveGenerator, spatial_phase
+from controller.wave import WaveGenerator
 from sandswim_core.config import RunConfig
 from sandswim_core.constants import FRAME_PERIOD_S
 from sandswim_core.errors import UserError
+from sandswim_core.wave import spatial_phase, travelling_wave
 
 from .effects import Effect
 from .metrics import RunMetrics, run_metrics
-from .simulate import SimResult, simulate
+from .robot import SimResult
+from .simulate import simulate
 
 #: Whole cycles simulated after the ramp by default.
 DEFAULT_CYCLES = 3
@@ -45,12 +47,13 @@ def wave_commands(cfg: RunConfig, frequency: float | None = None,
     gen.start(0.0)
     k = int(math.ceil(duration / FRAME_PERIOD_S - 1e-9))
     t = np.arange(k) * FRAME_PERIOD_S
-    # WaveGenerator.angles(t) = clip(current_amplitude(t) * sin(k - phase(t)), lo, hi) while
-    # it runs; the scalar parts per frame, the per-joint sine for all frames at once (a
+    # WaveGenerator.angles(t) = clip(travelling_wave(current_amplitude(t), k, phase(t)), lo, hi)
+    # while it runs; the scalar parts per frame, the per-joint sine for all frames at once (a
     # Python call per frame cost ~15 ms per run, a tenth of a sim-run)
     amp = np.array([gen.current_amplitude(ti) for ti in t])
     phase = np.array([gen.phase(ti) for ti in t])
-    raw = amp[:, None] * np.sin(spatial_phase(w.motors, w.periods)[None, :] - phase[:, None])
+    raw = travelling_wave(amp[:, None], spatial_phase(w.motors, w.periods)[None, :],
+                          phase[:, None])
     return t, np.clip(raw, lo, hi)
 
 

@@ -10,4 +10,4 @@ def test_import_linter_contract_holds():
     exe = Path(sys.executable).with_name("lint-imports")
     res = subprocess.run([str(exe)], cwd=ROOT, capture_output=True, text=True)
     assert res.returncode == 0, res.stdout + res.stderr
-    assert "Contracts: 1 kept, 0 broken" in res.stdout, res.stdout
+    assert "Contracts: 3 kept, 0 broken" in res.stdout, res.stdout

@@ -60,13 +60,16 @@ def _plots(out: Path, summary: dict, cfg) -> dict[str, str]:
     import matplotlib.pyplot as plt
     import numpy as np
 
+    from sandswim_core.constants import CONTAINER_LENGTH_M, CONTAINER_WIDTH_M
+
     runs = summary["runs"]
     files = {}
     top = max(runs, key=lambda r: r["frequency"])
 
     # 1. trajectories of the mast markers
     fig, ax = plt.subplots(figsize=(9, 3.6))
-    ax.add_patch(plt.Rectangle((0, 0), 1.10, 0.36, fill=False, color="0.5", lw=1))
+    ax.add_patch(plt.Rectangle((0, 0), CONTAINER_LENGTH_M, CONTAINER_WIDTH_M, fill=False,
+                               color="0.5", lw=1))
     colors = plt.cm.viridis(np.linspace(0, 0.85, len(runs)))
     for r, c in zip(runs, colors):
         res = r["_result"]

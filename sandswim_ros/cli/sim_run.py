@@ -316,13 +316,11 @@ def bag_name(frequency: float) -> str:
 
 
 def eta_fit(runs: list[dict]) -> dict:
-    """Least-squares line through the origin of speed against frequency: slope (m) and
-    eta = slope / mean wavelength (the seed's Fig. 7 fit)."""
-    f = [r["frequency"] for r in runs]
-    v = [r["speed"] for r in runs]
-    lam = sum(r["wavelength"] for r in runs) / len(runs)
-    slope = sum(a * b for a, b in zip(f, v)) / sum(a * a for a in f)
-    return {"slope_m": slope, "mean_wavelength": lam, "eta": slope / lam}
+    """:func:`sandswim_core.measures.eta_fit` of the runs' summaries."""
+    from sandswim_core.measures import eta_fit as fit
+
+    return fit([r["frequency"] for r in runs], [r["speed"] for r in runs],
+               [r["wavelength"] for r in runs])
 
 
 def simulate_sweep(cfg, frequencies, cycles: int = 3, physics: str | None = None, effects=(),

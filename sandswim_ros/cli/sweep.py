@@ -55,7 +55,7 @@ def configure(cfg, param: str, value: float):
     if param == "periods":
         return cfg.with_changes(wave={"periods": value})
     if param == "amplitude-ratio":
-        from controller.shape import amplitude_for_ratio
+        from sandswim_core.wave import amplitude_for_ratio
         beta0 = amplitude_for_ratio(value, cfg.wave.motors, cfg.wave.periods)
         return cfg.with_changes(wave={"amplitude": beta0})
     if param == "segments":

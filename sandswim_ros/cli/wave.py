@@ -42,7 +42,7 @@ def register(sub) -> None:
 
 def resolve_wave(args):
     """The validated run config with the command-line wave applied (and its A/lambda)."""
-    from controller.shape import amplitude_for_ratio, amplitude_ratio
+    from sandswim_core.wave import amplitude_for_ratio, amplitude_ratio
     from sandswim_core.config import load_config
 
     cfg = load_config(args.config)
@@ -68,7 +68,7 @@ def run(args) -> int:
     import numpy as np
 
     from controller.safety import check_wave, speed_limit
-    from controller.wave import eq3
+    from sandswim_core.wave import eq3
     from sandswim_core.constants import FRAME_PERIOD_S
     from sandswim_core.errors import UserError
 

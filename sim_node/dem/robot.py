@@ -3,7 +3,7 @@
 Coupling (as in the seed): every ``coupling_steps`` DEM steps the mean force and torque of the
 particles on each segment go to the robot's planar multibody chain, which returns the segment
 poses and velocities for the next interval. The joints follow the reference servo model
-(CONTRACT §6, :func:`sim_node.kernel.servo_step`) towards the commands held per 20 ms frame; the
+(CONTRACT §6, :func:`sim_node.robot.servo_step`) towards the commands held per 20 ms frame; the
 chain's three free coordinates (head position and heading) follow from its momentum::
 
     d/dt [P_x, P_y, L_z] = [sum F_x, sum F_y, sum (c_k x F_k + T_k)_z]
@@ -106,8 +106,7 @@ class DemRobot:
     def __init__(self, cfg: RunConfig, system: DemSystem, surface_z: float,
                  start: tuple[float, float, float] | None = None,
                  coupling_steps: int = DEFAULT_COUPLING_STEPS, attach_to: int | None = None):
-        from sim_node.model import body_from_config
-        from sim_node.simulate import head_pose_for_start
+        from sim_node.robot import body_from_config, head_pose_for_start
 
         self.cfg = cfg
         self.system = system
@@ -167,7 +166,7 @@ class DemRobot:
     # ---------------------------------------------------------------- kinematics
     def poses(self, q=None, beta=None) -> np.ndarray:
         """Segment centre poses (n_seg, 3): x, y (m) and heading (rad)."""
-        from sim_node.simulate import segment_poses
+        from sim_node.robot import segment_poses
         q = self.q if q is None else q
         beta = self.beta if beta is None else beta
         return segment_poses(self.chain, np.asarray(q, float)[None], np.asarray(beta, float)[None])[0]
@@ -268,7 +267,7 @@ class DemRobot:
 
     def step(self, target: np.ndarray) -> None:
         """One coupling interval towards joint targets ``target`` (rad) held constant."""
-        from sim_node.kernel import servo_step
+        from sim_node.robot import servo_step
 
         s = self.system
         dt = s.params.dt * self.coupling_steps

@@ -144,7 +144,7 @@ def simulate(cfg: RunConfig, commands_t, commands, effects=(), output_dt: float 
     from if present and made by the same run. Torques in the result are quasi-static motor
     torques (N m); ``residual`` is zero (no force balance is solved in DEM).
     """
-    from sim_node.simulate import SimResult, held_commands
+    from sim_node.robot import SimResult, held_commands
 
     if effects:
         raise UserError("effects are not modelled with physics 'dem' (use physics 'rft' for "

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from controller.wave import eq3
+from sandswim_core.wave import eq3
 
 pytestmark = pytest.mark.ros
 SANDSWIM = str(Path(sys.executable).with_name("sandswim"))

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from controller.node import ControllerNode
-from controller.wave import eq3
+from sandswim_core.wave import eq3
 from sandswim_core.config import default_config
 from sandswim_ros.testing import spin_until
 

@@ -7,8 +7,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from controller.safety import check_range, check_speed, check_wave, joint_limits, speed_limit
-from controller.shape import amplitude_for_ratio, amplitude_ratio, wave_shape
-from controller.wave import State, WaveGenerator, eq3
+from sandswim_core.wave import amplitude_for_ratio, amplitude_ratio, wave_shape
+from controller.wave import State, WaveGenerator
+from sandswim_core.wave import eq3
 from sandswim_core.config import default_config
 from sandswim_core.errors import SafetyError, UserError
 

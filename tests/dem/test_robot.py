@@ -7,7 +7,7 @@ import pytest
 from sandswim_core.config import default_config
 from sim_node.dem.robot import DEFAULT_COUPLING_STEPS
 from sim_node.dem.swim import prepare_robot_bed, simulate
-from sim_node.kernel import servo_step
+from sim_node.robot import servo_step
 
 
 @pytest.fixture(scope="module")

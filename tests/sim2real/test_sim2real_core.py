@@ -8,10 +8,11 @@ import numpy as np
 import pytest
 
 from sandswim_core.config import default_config
+from sandswim_core.measures import noise_sigma
 from sim2real import Recording, RecordingError, Replayer, residual
 from sim2real.coords import ParamSpec
 from sim2real.search import parabolic_min, profile_ci
-from sim2real.observables import estimate_delay, noise_sigma, run_observables
+from sim2real.observables import estimate_delay, run_observables
 from sim2real.replay import Alignment, Prediction, rigid_align
 from sim2real.synthetic import make_recording
 from sim_node.effects import effect

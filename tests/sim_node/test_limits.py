@@ -9,7 +9,7 @@ from sandswim_core.config import default_config
 from sim_node import kernel
 from sim_node.effects import effect
 from sim_node.runs import run_wave
-from sim_node.simulate import Simulator
+from sim_node.rft import RFTStepper as Simulator
 
 CFG = default_config()
 

@@ -6,11 +6,12 @@ import math
 import numpy as np
 import pytest
 
-from controller.shape import amplitude_for_ratio
+from sandswim_core.wave import amplitude_for_ratio
 from sandswim_core.config import default_config
 from sim_node import kernel
 from sim_node.metrics import run_metrics
-from sim_node.model import body_from_config, medium_from_preset, seed_body_config
+from sim_node.model import medium_from_preset
+from sim_node.robot import body_from_config, seed_body_config
 from sim_node.runs import run_wave, wave_commands
 from sim_node.simulate import simulate
 from sim_node.theory import rft_force, smooth_body_eta
