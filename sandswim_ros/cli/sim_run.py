@@ -92,6 +92,11 @@ def register(sub) -> None:
                    help="physics effect(s) to switch on; repeatable")
     n.add_argument("--duration", type=float, default=None, metavar="S",
                    help="stop simulating after S s of sim time (default: run until Ctrl-C)")
+    n.add_argument("--physics", choices=("rft", "dem"), default=None,
+                   help="physics backend (default: medium.model of the config); dem needs a "
+                        "prepared bed (--bed or medium.bed) and --mode fast to keep up")
+    n.add_argument("--bed", metavar="BED.npz", default=None,
+                   help="with --physics dem: the prepared bed (python -m sim_node.dem.prepare)")
     n.set_defaults(func=run_node)
 
 
@@ -415,9 +420,13 @@ def run_node(args) -> int:
         raise UserError(f"--duration {args.duration:g}: must be > 0 s")
     from sim_node.node import main
 
+    physics = args.physics or cfg.medium.model
+    if args.bed and physics != "dem":
+        raise UserError("--bed applies to --physics dem only")
     main(cfg, effects, mode=args.mode, input_=args.input, serial_link=args.serial_link,
          render=args.render, image_size=(w, h), duration=args.duration,
-         calibration_out=args.calibration_out)
+         calibration_out=args.calibration_out, physics=physics,
+         physics_options={"bed": args.bed} if args.bed else None)
     return 0
 
 

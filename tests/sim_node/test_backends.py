@@ -135,3 +135,16 @@ def test_sim_node_runs_the_dem_backend_in_lock_step(small_cfg, small_bed, ros_co
     assert set(watch.segs) == {3}                      # the small robot's 3 segments
     joints = np.array(watch.joints)
     assert joints.shape[1] == 2 and np.abs(joints[-1]).max() > 1e-3   # the wave reached them
+
+
+def test_sim_robot_command_refuses_dem_without_a_bed(tmp_path, ros_env):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    exe = str(Path(sys.executable).with_name("sandswim"))
+    res = subprocess.run([exe, "sim-robot", "--physics", "dem", "--bed", str(tmp_path / "no.npz"),
+                          "--mode", "fast", "--duration", "0.02"], env=ros_env,
+                         capture_output=True, text=True, timeout=60)
+    assert res.returncode == 2, res.stdout + res.stderr
+    assert "needs a prepared bed" in res.stderr and "Traceback" not in res.stderr
