@@ -99,6 +99,11 @@ def register(sub) -> None:
                    help="physics effect(s) to switch on; repeatable")
     n.add_argument("--duration", type=float, default=None, metavar="S",
                    help="stop simulating after S s of sim time (default: run until Ctrl-C)")
+    n.add_argument("--physics", choices=("rft", "dem"), default=None,
+                   help="physics backend (default: medium.model of the config); dem needs a "
+                        "prepared bed (--bed or medium.bed) and --mode fast to keep up")
+    n.add_argument("--bed", metavar="BED.npz", default=None,
+                   help="with --physics dem: the prepared bed (python -m sim_node.dem.prepare)")
     n.set_defaults(func=run_node)
 
 
@@ -110,13 +115,11 @@ def bag_name(frequency: float) -> str:
 
 
 def eta_fit(runs: list[dict]) -> dict:
-    """Least-squares line through the origin of speed against frequency: slope (m) and
-    eta = slope / mean wavelength (the seed's Fig. 7 fit)."""
-    f = [r["frequency"] for r in runs]
-    v = [r["speed"] for r in runs]
-    lam = sum(r["wavelength"] for r in runs) / len(runs)
-    slope = sum(a * b for a, b in zip(f, v)) / sum(a * a for a in f)
-    return {"slope_m": slope, "mean_wavelength": lam, "eta": slope / lam}
+    """:func:`sandswim_core.measures.eta_fit` of the runs' summaries."""
+    from sandswim_core.measures import eta_fit as fit
+
+    return fit([r["frequency"] for r in runs], [r["speed"] for r in runs],
+               [r["wavelength"] for r in runs])
 
 
 def simulate_sweep(cfg, frequencies, cycles: int = 3, physics: str | None = None, effects=(),
@@ -211,9 +214,13 @@ def run_node(args) -> int:
         raise UserError(f"--duration {args.duration:g}: must be > 0 s")
     from sim_node.node import main
 
+    physics = args.physics or cfg.medium.model
+    if args.bed and physics != "dem":
+        raise UserError("--bed applies to --physics dem only")
     main(cfg, effects, mode=args.mode, input_=args.input, serial_link=args.serial_link,
          render=args.render, image_size=(w, h), duration=args.duration,
-         calibration_out=args.calibration_out)
+         calibration_out=args.calibration_out, physics=physics,
+         physics_options={"bed": args.bed} if args.bed else None)
     return 0
 
 
