@@ -14,9 +14,7 @@ the reason. Services (``std_srvs/Trigger``): ``~/start``, ``~/pause``, ``~/resum
 from __future__ import annotations
 
 import math
-from collections import deque
 import threading
-import time
 
 from rcl_interfaces.msg import SetParametersResult
 from rclpy._rclpy_pybind11 import RCLError
@@ -29,15 +27,14 @@ from controller.wave import State, WaveGenerator
 from sandswim_core.config import RunConfig
 from sandswim_core.constants import FRAME_PERIOD_NS
 from sandswim_core.errors import SafetyError
-from sandswim_core.realtime import set_realtime
+from sandswim_core.realtime import DeadlineLoop, Overrun, periods_due, set_realtime
 from sandswim_ros.msgconv import joint_state
 from sandswim_ros.node_util import OK, WARN, Diagnostics, declare_ranged
 from sandswim_ros.topics import JOINT_COMMANDS, joint_names, qos_for
 
-#: Frames a late timer callback may publish at once (1 s); beyond that it skips ahead.
-MAX_CATCH_UP = 50
-#: The frame thread busy-waits this last part (ns) before a deadline instead of sleeping.
-SPIN_NS = 300_000
+#: A late wake-up publishes every frame that came due (recorders and simulators under sim time
+#: need each 20 ms frame); after a stall of over a second it resumes at the present frame.
+OVERRUN = Overrun.CATCH_UP
 
 
 class ControllerNode(Node):
@@ -66,8 +63,8 @@ class ControllerNode(Node):
         self.frames_published = 0
         self.frames_missed = 0
         self.done = threading.Event()  # set after max_frames
-        #: Wake-up lateness of the frame thread (ns) over the last ~20 s: reported in /diagnostics.
-        self.lateness_ns: deque[int] = deque(maxlen=1000)
+        #: The wall-clock frame clock (its wake-up lateness is reported in /diagnostics).
+        self.clock_loop = DeadlineLoop(FRAME_PERIOD_NS, OVERRUN)
         self._lock = threading.Lock()  # generator state: frame thread vs. executor callbacks
         self.add_on_set_parameters_callback(self._on_params)
         for name, fn in (("start", self._srv_start), ("pause", self._srv_pause),
@@ -97,28 +94,16 @@ class ControllerNode(Node):
     # -- frame loop -------------------------------------------------------------------------
     def _frame_loop(self, priority: int) -> None:
         set_realtime(priority)
-        mono0 = None
-        while not self._stop_thread.is_set():
-            if mono0 is None:
-                if self.pub.get_subscription_count() < self._wait_for:
-                    time.sleep(0.005)
-                    continue
-                mono0 = time.monotonic_ns()
-                self._begin(self._now_ns())
-            with self._lock:
-                k = self._frame
-            deadline = mono0 + k * FRAME_PERIOD_NS
-            remaining = deadline - time.monotonic_ns()
-            if remaining > SPIN_NS:
-                time.sleep((remaining - SPIN_NS) / 1e9)
-            while time.monotonic_ns() < deadline:  # the last fraction of a ms: no oversleep
-                pass
-            woke = time.monotonic_ns()
-            self.lateness_ns.append(woke - deadline)
+        while self.pub.get_subscription_count() < self._wait_for:
+            if self._stop_thread.wait(0.005):
+                return
+        self.clock_loop.start()
+        self._begin(self._now_ns())
+        for k in self.clock_loop.periods(self._stop_thread):
             if not self.context.ok():  # Ctrl-C shut the context down before destroy_node()
                 return
             try:
-                if self._publish_due((woke - mono0) // FRAME_PERIOD_NS):
+                if self._publish_due(k):
                     return
             except RCLError:
                 if not self.context.ok():
@@ -145,12 +130,9 @@ class ControllerNode(Node):
     def _publish_due(self, due: int) -> bool:
         """Publish every frame up to index ``due``; True once ``max_frames`` are out."""
         with self._lock:
-            if due - self._frame >= MAX_CATCH_UP:
-                # Stalled for over a second: resume at the present frame, not a burst of stale ones.
-                self.frames_missed += due - self._frame
-                self._frame = due
-            # Normally one frame; a late wake-up catches up, so every 20 ms frame gets its
-            # message, as recorders and simulators under sim time need.
+            first, missed = periods_due(self._frame, due, OVERRUN)
+            self.frames_missed += missed
+            self._frame = first
             while self._frame <= due:
                 self._publish_frame(self._frame)
                 if self._max_frames is not None and self.frames_published >= self._max_frames:
@@ -231,12 +213,7 @@ class ControllerNode(Node):
 
     def _publish_diagnostics(self) -> None:
         level = WARN if self.frames_missed else OK
-        timing = {}
-        if self.lateness_ns:
-            late = sorted(self.lateness_ns)
-            timing = {"lateness_p50_ms": f"{late[len(late) // 2] / 1e6:.3f}",
-                      "lateness_p99_ms": f"{late[int(0.99 * (len(late) - 1))] / 1e6:.3f}",
-                      "lateness_max_ms": f"{late[-1] / 1e6:.3f}"}
+        timing = self.clock_loop.lateness_summary()
         self.diag.update(level, f"wave {self.gen.state.value}",
                          frequency_hz=self.gen.frequency, amplitude_rad=self.gen.amplitude,
                          frames_published=self.frames_published, frames_missed=self.frames_missed,

@@ -27,7 +27,8 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from sandswim_core.realtime import set_realtime
+from sandswim_core.constants import FRAME_PERIOD_NS
+from sandswim_core.realtime import DeadlineLoop, Overrun, set_realtime
 
 from . import protocol as P
 from .calibration import PulseResult, ServoCalibration
@@ -37,7 +38,6 @@ from .worker import Worker
 
 log = logging.getLogger(__name__)
 
-FRAME_NS = 20_000_000
 CONFIG_RETRY_NS = 100_000_000
 
 
@@ -256,7 +256,7 @@ class ServoBridge:
         """FRAMEs per second over the last second: count / (span since the oldest + 1 period)."""
         if not self._sends:
             return 0.0
-        return len(self._sends) * 1e9 / (t - self._sends[0] + FRAME_NS)
+        return len(self._sends) * 1e9 / (t - self._sends[0] + FRAME_PERIOD_NS)
 
     def stats(self, t_ns: int | None = None) -> BridgeStats:
         t = self.clock() if t_ns is None else t_ns
@@ -275,7 +275,7 @@ class ServoBridge:
             last_error=ls.last_error if ls else "")
 
 
-def phase_correction(latency_ns: int, lead_ns: int, period_ns: int = FRAME_NS,
+def phase_correction(latency_ns: int, lead_ns: int, period_ns: int = FRAME_PERIOD_NS,
                      gain: float = 0.2, slew_ns: int = 100_000) -> int:
     """How far (ns, + = later) to move the next heartbeat to lock onto the command stream.
 
@@ -304,7 +304,7 @@ class Heartbeat:
     """
 
     def __init__(self, bridge: ServoBridge, on_tick: Callable[[TickResult], None] | None = None,
-                 period_ns: int = FRAME_NS, spin_us: int = 300, realtime_priority: int = 0,
+                 period_ns: int = FRAME_PERIOD_NS, spin_us: int = 300, realtime_priority: int = 0,
                  lock_lead_us: int = 3000, lock_slew_us: int = 100):
         self.lock_lead_ns = int(lock_lead_us) * 1000
         self.lock_slew_ns = int(lock_slew_us) * 1000
@@ -314,10 +314,17 @@ class Heartbeat:
         self.on_tick = on_tick
         self.period_ns = int(period_ns)
         self.spin_ns = int(spin_us) * 1000
-        self.overruns = 0
         self.ticks = 0
+        #: Missed deadlines are skipped, not caught up: a burst of stale frames helps no servo.
+        self.loop = DeadlineLoop(self.period_ns, Overrun.SKIP, spin_ns=self.spin_ns,
+                                 clock=bridge.clock)
         self._worker = Worker(self._run, "servo-heartbeat")
         self._stop = self._worker.stopping
+
+    @property
+    def overruns(self) -> int:
+        """Heartbeat periods skipped because the thread woke up over a period late."""
+        return self.loop.overruns
 
     def start(self) -> "Heartbeat":
         self._worker.start()
@@ -328,29 +335,15 @@ class Heartbeat:
 
     def _run(self) -> None:
         self.realtime = set_realtime(self.realtime_priority)
-        clock = self.bridge.clock
-        deadline = clock()
-        while not self._stop.is_set():
-            now = clock()
-            if deadline - now > self.spin_ns:
-                self._stop.wait((deadline - now - self.spin_ns) / 1e9)
-                continue
-            while clock() < deadline:
-                pass
-            shift = 0
+        self.loop.start()
+        for _ in self.loop.periods(self._stop):
             try:
                 res = self.bridge.tick()
                 if self.lock_lead_ns > 0 and res.latency_ns is not None:
-                    shift = phase_correction(res.latency_ns, self.lock_lead_ns, self.period_ns,
-                                             slew_ns=self.lock_slew_ns)
+                    self.loop.shift(phase_correction(res.latency_ns, self.lock_lead_ns,
+                                                     self.period_ns, slew_ns=self.lock_slew_ns))
                 if self.on_tick is not None:
                     self.on_tick(res)
             except Exception:  # a publishing error must not stop the heartbeat
                 log.exception("servo bridge tick failed")
             self.ticks += 1
-            deadline += self.period_ns + shift
-            late = clock() - deadline
-            if late > self.period_ns:
-                skipped = late // self.period_ns
-                self.overruns += int(skipped)
-                deadline += skipped * self.period_ns

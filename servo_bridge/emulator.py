@@ -24,13 +24,16 @@ import threading
 import time
 import tty
 from dataclasses import dataclass
-from typing import Callable, Sequence
+from typing import Callable
 
 import numpy as np
 
 from . import protocol as P
 from .calibration import ServoCalibration
 from .cd4017 import CounterLayout, FrameSchedule, frame_violation, schedule_frame
+from sandswim_core.constants import FRAME_PERIOD_NS
+from sandswim_core.realtime import DeadlineLoop, Overrun
+
 from .worker import Worker
 
 log = logging.getLogger(__name__)
@@ -221,7 +224,7 @@ class McuEmulator:
     def __init__(self, fd_or_path: int | str | None = None, calibration=None,
                  on_targets: TargetsCallback | None = None,
                  on_output: OutputCallback | None = None, link_path: str | None = None,
-                 clock: Callable[[], int] = time.monotonic_ns, frame_ns: int = 20_000_000):
+                 clock: Callable[[], int] = time.monotonic_ns, frame_ns: int = FRAME_PERIOD_NS):
         self.calibration = _as_calibration(calibration)
         self.on_targets = on_targets
         self.on_output = on_output
@@ -237,6 +240,7 @@ class McuEmulator:
         self.path: str | None = None
         self.outputs_seen = 0
         self.bytes_in = 0
+        self.frame_loop: DeadlineLoop | None = None
         self._own_pty = fd_or_path is None
         self._open(fd_or_path)
 
@@ -352,48 +356,52 @@ class McuEmulator:
         self.close()
 
     def run(self, duration_s: float | None = None) -> None:
-        """Read host bytes and run output periods until :meth:`stop` (or ``duration_s``)."""
-        next_period = self.clock()
-        end = None if duration_s is None else next_period + int(duration_s * 1e9)
-        while not self._stop.is_set():
-            now = self.clock()
-            if end is not None and now >= end:
+        """Read host bytes and run output periods until :meth:`stop` (or ``duration_s``).
+
+        Periods start on the frame clock; a period whose deadline passed while the process was
+        suspended is skipped, as the firmware's timer interrupt would not queue it either.
+        """
+        loop = DeadlineLoop(self.frame_ns, Overrun.SKIP, spin_ns=0, clock=self.clock,
+                            idle=self._serve_input)
+        loop.start()
+        self.frame_loop = loop
+        end = None if duration_s is None else loop.t0_ns + int(duration_s * 1e9)
+        for k in loop.periods(self._stop):
+            if end is not None and self.clock() >= end:
                 return
-            if now >= next_period:
-                try:
-                    self.tick(next_period)
-                except Exception:  # a callback's error must not stop the emulated MCU
-                    log.exception("emulator period failed")
-                next_period += self.frame_ns
-                if now - next_period > self.frame_ns:       # fell behind (suspended): skip
-                    next_period = now + self.frame_ns
-                continue
-            wait = (next_period - now) / 1e9
-            fd = self._fd
-            if fd is None:
-                time.sleep(min(wait, 0.005))
-                continue
             try:
-                ready, _, _ = select.select([fd], [], [], min(wait, 0.005))
-            except (OSError, ValueError):
-                continue                       # fd closed under us by unplug()
-            if ready:
-                try:
-                    data = os.read(fd, 4096)
-                except BlockingIOError:
-                    continue
-                except OSError:
-                    # EIO: nobody has the slave open (cannot happen while we hold it) or the
-                    # fd was closed by unplug(): wait for replug.
-                    time.sleep(0.002)
-                    continue
-                if data:
-                    try:
-                        self.feed(data, self.clock())
-                    except Exception:  # pragma: no cover - the core never raises on input
-                        log.exception("emulator receive failed")
+                self.tick(loop.deadline(k))
+            except Exception:  # a callback's error must not stop the emulated MCU
+                log.exception("emulator period failed")
 
+    @property
+    def overruns(self) -> int:
+        """Output periods skipped because the loop woke up over a period late."""
+        return self.frame_loop.overruns if self.frame_loop is not None else 0
 
-def pulses_of(schedules: Sequence[OutputFrame]) -> list[tuple[int, ...] | None]:
-    """The pulse tuples of a list of output periods (None for periods without pulses)."""
-    return [o.pulses_us for o in schedules]
+    def _serve_input(self, timeout_s: float) -> None:
+        """Wait up to ``timeout_s`` (at most 5 ms) for host bytes and process what came."""
+        fd = self._fd
+        if fd is None:
+            time.sleep(min(timeout_s, 0.005))
+            return
+        try:
+            ready, _, _ = select.select([fd], [], [], min(timeout_s, 0.005))
+        except (OSError, ValueError):
+            return                             # fd closed under us by unplug()
+        if not ready:
+            return
+        try:
+            data = os.read(fd, 4096)
+        except BlockingIOError:
+            return
+        except OSError:
+            # EIO: nobody has the slave open (cannot happen while we hold it) or the fd was
+            # closed by unplug(): wait for replug.
+            time.sleep(0.002)
+            return
+        if data:
+            try:
+                self.feed(data, self.clock())
+            except Exception:  # pragma: no cover - the core never raises on input
+                log.exception("emulator receive failed")
