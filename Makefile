@@ -12,7 +12,9 @@ STAMP  := $(VENV)/.installed-$(subst $(comma),-,$(EXTRAS))
 DEMO_OUT ?= out/demo
 # Each test run gets its own DDS domain so parallel runs on one machine never see each other.
 export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
-export NUMBA_CACHE_DIR ?= $(CURDIR)/.venv/numba-cache
+# The numba cache directory is set by the package itself (sandswim_core.numba_cache_dir:
+# $NUMBA_CACHE_DIR, else ~/.cache/sandswim/numba), the same whatever starts the program;
+# installing warms it (`sandswim warm`), so the first run does not wait for the compiler.
 
 .PHONY: venv test demo lint bench clean
 
@@ -22,6 +24,7 @@ $(PY):
 $(STAMP): pyproject.toml | $(PY)
 	$(PIP) install --upgrade pip
 	$(PIP) install -e ".[$(EXTRAS)]"
+	$(VENV)/bin/sandswim warm
 	touch $@
 
 venv: $(STAMP)

@@ -28,6 +28,7 @@ from sandswim_core.config import RunConfig
 from sandswim_core.constants import FRAME_PERIOD_NS
 from sandswim_core.errors import SafetyError
 from sandswim_core.realtime import DeadlineLoop, Overrun, periods_due, set_realtime
+from sandswim_ros import readiness
 from sandswim_ros.msgconv import joint_state
 from sandswim_ros.node_util import OK, WARN, Diagnostics, declare_ranged
 from sandswim_ros.topics import JOINT_COMMANDS, joint_names, qos_for
@@ -71,6 +72,8 @@ class ControllerNode(Node):
                          ("resume", self._srv_resume), ("stop", self._srv_stop)):
             self.create_service(Trigger, f"~/{name}", fn)
         self.create_timer(1.0, self._publish_diagnostics)
+        readiness.report("waiting", f"for {wait_for_subscribers} subscriber(s) of "
+                                    f"{JOINT_COMMANDS}")
         self.sim_time = bool(self.get_parameter("use_sim_time").value)
         if self.sim_time:
             # Under /clock the ROS timer fires as simulated time passes.
@@ -115,6 +118,8 @@ class ControllerNode(Node):
             self._t0_ns = now_ns
             if self._autostart:
                 self.gen.start(0.0)
+        readiness.report("ready", f"frame clock running, wave {self.gen.state.value}, "
+                                  f"{self.pub.get_subscription_count()} subscriber(s)")
 
     def _tick(self) -> None:
         now = self._now_ns()

@@ -5,6 +5,11 @@ in its own process (``sandswim <command> ...``) so the graph is exactly what a l
 DDS; the launcher itself publishes ``/sandswim/run_config`` (transient-local, once) and
 supervises: if a node dies the launcher reports it and stops the rest; Ctrl-C (SIGINT) or
 SIGTERM stops every node with SIGINT, then SIGTERM, then SIGKILL after a grace period.
+
+Nodes start one at a time, each only once the one before is *ready* (:mod:`readiness`: its
+kernels compiled, its first sample out, its serial link up). While a node is not ready the
+launcher prints what it waits for every few seconds; a node that exits, reports ``failed`` or
+is not ready within its timeout stops the graph with that reason (:class:`GraphError`).
 """
 from __future__ import annotations
 
@@ -19,28 +24,49 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Sequence
 
+from . import readiness
+
 log = logging.getLogger("sandswim.graph")
 
 SANDSWIM = str(Path(sys.executable).with_name("sandswim"))
 
 
+#: Seconds between progress lines while the launcher waits for a node.
+PROGRESS_EVERY_S = 5.0
+
+
+class GraphError(RuntimeError):
+    """The graph did not come up (or a node failed): the message says which node and why."""
+
+
 @dataclass
 class NodeProcess:
-    """One node of the graph: a name for logs and the ``sandswim`` arguments that start it."""
+    """One node of the graph: a name for logs, the ``sandswim`` arguments that start it, and
+    how long it may take to report ready (s)."""
 
     name: str
     args: list[str]
-    #: Wait until this returns True before starting the next node (e.g. a pty link exists).
-    ready: Callable[[], bool] | None = None
+    ready_timeout: float = 60.0
+    #: Niceness added to the process (the heavy nodes yield the CPU to the 20 ms loops).
+    nice: int = 0
     proc: subprocess.Popen | None = field(default=None, repr=False)
     log_path: Path | None = None
+    ready_path: Path | None = None
 
     def start(self, env: dict[str, str], log_dir: Path) -> None:
         self.log_path = log_dir / f"{self.name}.log"
+        self.ready_path = log_dir / f"{self.name}.ready"
+        self.ready_path.unlink(missing_ok=True)
         out = open(self.log_path, "w")
-        self.proc = subprocess.Popen([SANDSWIM, *self.args], env=env, stdout=out,
-                                     stderr=subprocess.STDOUT, start_new_session=True)
+        self.proc = subprocess.Popen([SANDSWIM, *self.args],
+                                     env={**env, readiness.ENV: str(self.ready_path)},
+                                     stdout=out, stderr=subprocess.STDOUT, start_new_session=True,
+                                     preexec_fn=(lambda n=self.nice: os.nice(n)) if self.nice
+                                     else None)
         out.close()
+
+    def readiness(self) -> readiness.Readiness | None:
+        return readiness.read(self.ready_path) if self.ready_path else None
 
     def alive(self) -> bool:
         return self.proc is not None and self.proc.poll() is None
@@ -64,19 +90,48 @@ class Graph:
         self.failed: NodeProcess | None = None
 
     # -- lifecycle --------------------------------------------------------------------------
-    def start(self, ready_timeout: float = 20.0) -> None:
+    def start(self, progress: Callable[[str], None] = print) -> None:
+        """Start the nodes in order, each once the one before is ready; :class:`GraphError`
+        (after stopping what runs) if one is not. ``progress`` gets the waiting lines."""
         self.log_dir.mkdir(parents=True, exist_ok=True)
         for node in self.nodes:
             log.info("starting %s: sandswim %s", node.name, " ".join(node.args))
             node.start(self.env, self.log_dir)
-            if node.ready is not None:
-                deadline = time.monotonic() + ready_timeout
-                while not node.ready():
-                    if not node.alive() or time.monotonic() > deadline:
-                        self.failed = node
-                        self.stop()
-                        raise RuntimeError(f"{node.name} did not come up: {node.tail()}")
-                    time.sleep(0.05)
+            try:
+                self._wait_ready(node, progress)
+            except GraphError:
+                self.failed = node
+                self.stop()
+                raise
+
+    def _wait_ready(self, node: NodeProcess, progress: Callable[[str], None]) -> None:
+        t0 = time.monotonic()
+        shown, next_line = None, t0 + 1.0
+        while True:
+            r = node.readiness()
+            elapsed = time.monotonic() - t0
+            if r is not None and r.ready:
+                log.info("%s ready after %.1f s%s", node.name, elapsed,
+                         f" ({r.detail})" if r.detail else "")
+                return
+            if not node.alive():
+                time.sleep(0.2)              # let the log catch the last lines
+                raise GraphError(f"{node.name} exited (status {node.proc.returncode}) before it "
+                                 f"was ready" + (f" ({r.detail})" if r and r.detail else "")
+                                 + f"; its log {node.log_path}:\n{node.tail(8)}")
+            if r is not None and r.state == "failed":
+                raise GraphError(f"{node.name} failed: {r.detail}")
+            if elapsed > node.ready_timeout:
+                why = f"{r.state}: {r.detail}" if r else "it reported nothing"
+                raise GraphError(f"{node.name} not ready after {node.ready_timeout:.0f} s "
+                                 f"({why}); its log {node.log_path}")
+            now = time.monotonic()
+            if r is not None and ((r.state, r.detail) != shown or now >= next_line) \
+                    and now >= t0 + 1.0:
+                progress(f"sandswim run: waiting for {node.name}: {r.state}"
+                         + (f" ({r.detail})" if r.detail else "") + f", {elapsed:.0f} s")
+                shown, next_line = (r.state, r.detail), now + PROGRESS_EVERY_S
+            time.sleep(0.05)
 
     def supervise(self, duration: float | None = None, poll: float = 0.2) -> int:
         """Block until ``duration`` s pass, a node exits, or :meth:`request_stop`. Returns 0 or 1."""

@@ -405,3 +405,84 @@ class McuEmulator:
                 self.feed(data, self.clock())
             except Exception:  # pragma: no cover - the core never raises on input
                 log.exception("emulator receive failed")
+
+
+class EmulatorProcess:
+    """A :class:`McuEmulator` on its own pty in a child process, its joint targets sent back.
+
+    The emulated microcontroller keeps its 20 ms output periods only if nothing can hold it up;
+    in the simulator's process it shares the interpreter lock with the physics and the camera
+    renderer, and on a two-core machine a long kernel call or an image publish delayed it past
+    its own watchdog. In a process of its own (higher priority where permitted) it runs like the
+    separate chip it stands for. ``on_targets(angles_rad, t_ns)`` is called in this process (a
+    reader thread) with the monotonic time of the output period (the clock is system-wide).
+    """
+
+    def __init__(self, calibration: ServoCalibration, on_targets: TargetsCallback,
+                 link_path: str, nice: int = -5, start_timeout_s: float = 30.0):
+        import multiprocessing as mp
+
+        ctx = mp.get_context("spawn")      # never fork a process that runs DDS threads
+        self._conn, child = ctx.Pipe(duplex=True)
+        self._proc = ctx.Process(target=_emulator_child,
+                                 args=(child, list(calibration.calibrations), link_path, nice),
+                                 name="mcu-emulator", daemon=True)
+        self._proc.start()
+        child.close()
+        if not self._conn.poll(start_timeout_s):
+            self.close()
+            raise RuntimeError("the microcontroller emulator process did not start")
+        kind, self.path = self._conn.recv()
+        self.link_path = link_path
+        self.on_targets = on_targets
+        self._reader = threading.Thread(target=self._read, name="mcu-emulator-targets",
+                                        daemon=True)
+        self._reader.start()
+
+    def _read(self) -> None:
+        while True:
+            try:
+                msg = self._conn.recv()
+            except (EOFError, OSError):
+                return
+            if msg[0] == "targets":
+                try:
+                    self.on_targets(np.asarray(msg[1], dtype=float), msg[2])
+                except Exception:  # the receiver's error must not end the link
+                    log.exception("emulator targets callback failed")
+
+    def close(self) -> None:
+        try:
+            self._conn.send(("stop", None))
+        except (OSError, ValueError):
+            pass
+        self._proc.join(timeout=3.0)
+        if self._proc.is_alive():
+            self._proc.terminate()
+            self._proc.join(timeout=2.0)
+        self._conn.close()
+
+
+def _emulator_child(conn, calibrations, link_path: str, nice: int) -> None:
+    """The child process of :class:`EmulatorProcess`."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)   # the parent stops it (Ctrl-C reaches both)
+    try:
+        os.nice(nice)
+    except OSError:
+        pass                                       # not permitted: normal priority
+    emu = McuEmulator(None, ServoCalibration(calibrations), link_path=link_path,
+                      on_targets=lambda a, t: conn.send(("targets", a.tolist(), int(t))))
+    emu.start()
+    conn.send(("path", emu.path))
+    try:
+        while True:
+            try:
+                msg = conn.recv()
+            except (EOFError, OSError):
+                break                              # the parent is gone
+            if msg[0] == "stop":
+                break
+    finally:
+        emu.close()

@@ -34,6 +34,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import UInt16MultiArray
 
 from sandswim_core.config import RunConfig
+from sandswim_ros import readiness
 from sandswim_ros.msgconv import joint_positions, joint_state, uint16_array
 from sandswim_ros.node_util import ERROR, OK, WARN, Diagnostics, declare_ranged
 from sandswim_ros.topics import JOINT_COMMANDS, JOINT_STATES, SERVO_FRAMES, joint_names, qos_for
@@ -102,6 +103,9 @@ class ServoBridgeNode(Node):
         self._last_level: int | None = None
         self.last_diag: tuple[int, str, dict] | None = None
         self.create_timer(1.0, self.publish_diagnostics)
+        self._link_state: str | None = None
+        readiness.report("waiting", f"serial link {p['port']}: opening")
+        self.create_timer(0.1, self._check_link)
         self.heartbeat = Heartbeat(self.bridge, on_tick=self._on_tick,
                                    realtime_priority=p["realtime_priority"],
                                    lock_lead_us=p["lock_lead_us"]).start()
@@ -139,17 +143,47 @@ class ServoBridgeNode(Node):
     def _on_link(self, up: bool, detail: str) -> None:
         self.publish_diagnostics()
 
+    def link_problem(self, st=None) -> str | None:
+        """What is wrong with the serial link, in words (None: up, the MCU answers)."""
+        st = st or self.bridge.stats()
+        port = self.params["port"]
+        if not st.port_open:
+            return f"serial link down: {st.last_error or port + ': not opened yet'}"
+        if not st.link_up:
+            age = ("no reply yet" if st.last_reply_age_s is None
+                   else f"no reply for {st.last_reply_age_s:.1f} s")
+            return (f"the microcontroller does not answer on {port} ({age}): wrong baud rate "
+                    f"(--baud, now {self.params['baud']}), wrong firmware, or not the servo "
+                    f"board on this port")
+        return None
+
+    def _check_link(self) -> None:
+        """Log each change of the link's state on the console, and report readiness: the bridge
+        is ready once the microcontroller answers."""
+        problem = self.link_problem()
+        state = "up" if problem is None else problem.split(":")[0]
+        if state == self._link_state:
+            if problem is not None:
+                readiness.report("waiting", problem)
+            return
+        self._link_state = state
+        if problem is None:
+            self.get_logger().info(f"serial link up on {self.params['port']}: the "
+                                   "microcontroller answers")
+            readiness.report("ready", f"serial link up on {self.params['port']}")
+        else:
+            if "does not answer" in problem:
+                self.get_logger().error(problem)   # open failures are logged by the link
+            readiness.report("waiting", problem)
+
     # -- diagnostics -----------------------------------------------------------------------
     def _level_now(self) -> tuple[int, str, dict]:
         st = self.bridge.stats()
         values = st.as_values()
         problems: list[tuple[int, str]] = []
-        if not st.port_open:
-            problems.append((ERROR, f"serial link down ({self.params['port']}): "
-                                    f"{st.last_error or 'not opened yet'}"))
-        elif not st.link_up:
-            age = "never" if st.last_reply_age_s is None else f"for {st.last_reply_age_s:.2f} s"
-            problems.append((ERROR, f"MCU not answering ({age})"))
+        link_problem = self.link_problem(st)
+        if link_problem is not None:
+            problems.append((ERROR, link_problem))
         if st.stale:
             problems.append((WARN, f"no joint command for over {self.params['stale_after_s']} s: "
                                    f"fail-safe {st.mode}"))

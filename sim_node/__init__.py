@@ -13,3 +13,5 @@ Public API (no ROS imports; ``sim_node.node`` is the ROS adapter)::
 
 See docs/simulation.md.
 """
+import sandswim_core  # noqa: F401,E402 - sets the numba cache directory before numba loads
+

@@ -36,17 +36,48 @@ from sensor_msgs.msg import Image, JointState
 
 from sandswim_core.config import RunConfig
 from sandswim_core.constants import FRAME_PERIOD_S
-from sandswim_ros import msgconv
+from sandswim_ros import msgconv, readiness
 from sandswim_ros import topics as T
 from sandswim_ros.node_util import OK, WARN, Diagnostics, declare_ranged
 
 from .effects import Effect
-from .simulate import Simulator, segment_poses
+from .simulate import Simulator, segment_poses, warm_up
 
 #: Commands kept for the latency effect (s of history).
 HISTORY_S = 2.0
 #: Camera samples one step may render; a larger (late) batch renders only its newest image.
 MAX_RENDER_BATCH = 3
+
+
+#: Niceness of the simulator's physics and renderer (see SimNode.__init__).
+SIM_NICE = 5
+
+
+def _lower_priority(increment: int) -> int:
+    """Add ``increment`` to this thread's niceness (always permitted); returns the new value."""
+    import os
+
+    try:
+        return os.nice(increment)
+    except OSError:
+        return os.nice(0)
+
+
+def wall_reached(pose: np.ndarray, half_length: float) -> str | None:
+    """Which wall of the container (CONTRACT §2: x in [0, 1.10], y in [0, 0.36] m) a segment
+    end touches, for segment poses ``pose`` (N, 3: x, y, heading) and half a segment's length
+    (m); None inside."""
+    from .render import CONTAINER_LENGTH, CONTAINER_WIDTH
+
+    d = half_length * np.c_[np.cos(pose[:, 2]), np.sin(pose[:, 2])]
+    ends = np.concatenate([pose[:, :2] + d, pose[:, :2] - d])
+    for hit, name, where in ((ends[:, 0].max() >= CONTAINER_LENGTH, "end", f"x = {CONTAINER_LENGTH} m"),
+                             (ends[:, 0].min() <= 0.0, "start", "x = 0"),
+                             (ends[:, 1].max() >= CONTAINER_WIDTH, "side", f"y = {CONTAINER_WIDTH} m"),
+                             (ends[:, 1].min() <= 0.0, "side", "y = 0")):
+        if hit:
+            return f"the robot reached the container's {name} wall ({where})"
+    return None
 
 
 def _pose(x: float, y: float, heading: float) -> Pose:
@@ -71,6 +102,14 @@ class SimNode(Node):
         self.cfg = cfg
         self.mode = mode
         self.input = input_
+        # Compile (or load from the numba cache) before anything runs on a clock: a compile
+        # inside the first step stalls the process (and the emulated microcontroller in it) for
+        # seconds, and the body then catches up in a burst.
+        readiness.report("compiling", "simulator kernels (numba; cached after the first run)")
+        t_warm = time.monotonic()
+        warm_up(cfg)
+        self.warm_up_s = time.monotonic() - t_warm
+        readiness.report("starting", f"kernels warm in {self.warm_up_s:.1f} s")
         self.sim = Simulator(cfg, effects)
         self.names = T.joint_names(self.sim.n_joints)
         declare_ranged(self, "camera_fps", float(cfg.camera.fps), 1.0, 1000.0,
@@ -89,6 +128,8 @@ class SimNode(Node):
         self._epoch_ns = time.time_ns() if mode == "realtime" else 0
         self._wait_since: float | None = None
         self.finished = False
+        self.stop_reason = ""      # why the simulation ended early (the container's wall)
+        self._ready = False
 
         q = T.qos_for
         self.pub_js = self.create_publisher(JointState, T.JOINT_STATES, q(T.JOINT_STATES))
@@ -108,15 +149,22 @@ class SimNode(Node):
                 self.renderer.camera.write_calibration(calibration_out, cfg.robot.mast_height)
             self.pub_img = self.create_publisher(Image, T.CAMERA_IMAGE, q(T.CAMERA_IMAGE))
         self.emulator = None
+        self.nice = _lower_priority(0)
         if input_ == "topic":
             self.create_subscription(JointState, T.JOINT_COMMANDS, self._on_command,
                                      q(T.JOINT_COMMANDS))
         else:
-            from servo_bridge.emulator import McuEmulator
+            from servo_bridge.calibration import ServoCalibration
+            from servo_bridge.emulator import EmulatorProcess
 
-            self.emulator = McuEmulator(None, calibration=cfg, on_targets=self._on_targets,
-                                        link_path=serial_link).start()
+            # its own process: its 20 ms periods never wait for this one's physics or renderer
+            self.emulator = EmulatorProcess(ServoCalibration.from_config(cfg), self._on_targets,
+                                            link_path=serial_link)
             self.serial_path = self.emulator.link_path or self.emulator.path
+            # The physics and the renderer (this thread, which spins the node) yield the CPU
+            # to the 20 ms loops of the emulator, the bridge and the controller (on Linux the
+            # niceness is per thread: the emulator's process keeps its own).
+            self.nice = _lower_priority(SIM_NICE)
         period = FRAME_PERIOD_S if mode == "realtime" else 0.001
         self.create_timer(period, self._step)
         self.create_timer(1.0, self._diagnose)
@@ -132,13 +180,15 @@ class SimNode(Node):
             + (f", effects {', '.join(map(str, effects))}" if effects else ""))
 
     # -- inputs ----------------------------------------------------------------------------
-    def _add_command(self, positions: np.ndarray) -> None:
+    def _add_command(self, positions: np.ndarray, t_mono_ns: int | None = None) -> None:
         with self._lock:
-            # a command acts from when it arrives: wall time in realtime mode (never before
-            # what is already integrated), the current sim time in fast mode
+            # a command acts from when it arrives (``t_mono_ns``: when the emulated counters
+            # produced it): wall time in realtime mode (never before what is already
+            # integrated), the current sim time in fast mode
             t = self._t
             if self.mode == "realtime":
-                t = max(t, time.monotonic() - self._wall0)
+                now = time.monotonic() if t_mono_ns is None else t_mono_ns / 1e9
+                t = max(t, now - self._wall0)
             self._cmd_t.append(t)
             self._cmd.append(np.asarray(positions, dtype=float))
             self._n_cmd += 1
@@ -159,12 +209,17 @@ class SimNode(Node):
 
     def _on_targets(self, angles_rad, t_ns: int) -> None:
         """Emulator callback (its own thread): the pulses the counters produced this period."""
-        self._add_command(np.asarray(angles_rad, dtype=float))
+        self._add_command(np.asarray(angles_rad, dtype=float), t_ns)
 
     # -- stepping --------------------------------------------------------------------------
     def _step(self) -> None:
         if self.finished:
             return
+        if not self._ready:
+            self._ready = True   # spinning, first sample out, the emulator's pty (if any) up
+            readiness.report("ready", f"first sample out; kernels warm in {self.warm_up_s:.1f} s"
+                             + (f"; microcontroller emulator on {self.serial_path}"
+                                if self.emulator else ""))
         if self.mode == "realtime":
             target = time.monotonic() - self._wall0
         else:
@@ -205,6 +260,14 @@ class SimNode(Node):
             self._publish_sample({key: v[k:k + 1] for key, v in s.items()}, k, render=render)
         if s["t"].size:
             self._next_out = float(s["t"][-1]) + self.out_dt
+            pose = segment_poses(self.sim.body, s["head_pose"][-1:], s["joint_angle"][-1:])[0]
+            wall = wall_reached(pose, 0.5 * self.cfg.robot.segment_length)
+            if wall:
+                # the model has no walls: end the run where a real robot would be stopped
+                self.finished = True
+                self.stop_reason = f"{wall} at t = {float(s['t'][-1]):.2f} s: simulation stopped"
+                self.get_logger().warning(self.stop_reason)
+                self._diagnose()
 
     def _publish_sample(self, s: dict, _k: int, render: bool = True) -> None:
         t = float(s["t"][0])
@@ -235,10 +298,13 @@ class SimNode(Node):
         now = time.monotonic()
         rate = (self._t - self._t_last_diag) / max(now - self._wall_last_diag, 1e-9)
         self._wall_last_diag, self._t_last_diag = now, self._t
-        level = OK if getattr(self, "last_residual", 0.0) < 1e-6 else WARN
-        self.diag.update(level, "simulating" if not self.finished else "finished",
+        level = OK if getattr(self, "last_residual", 0.0) < 1e-6 and not self.stop_reason else WARN
+        self.diag.update(level, self.stop_reason or ("simulating" if not self.finished
+                                                     else "finished"),
                          sim_time_s=f"{self._t:.3f}", realtime_factor=f"{rate:.2f}",
                          commands=self._n_cmd, input=self.input, mode=self.mode,
+                         niceness=self.nice, camera_fps=f"{1.0 / self.out_dt:g}",
+                         emulator="own process" if self.emulator is not None else "none",
                          balance_residual=f"{getattr(self, 'last_residual', 0.0):.2e}")
 
     def destroy_node(self):

@@ -13,3 +13,5 @@ with known truth), and :mod:`.node` (the ROS adapter). See docs/tracking.md.
     result = track_video("run.mp4", load_calibration("calib.yaml"), cfg)
     write_outputs(result, "out/")
 """
+import sandswim_core  # noqa: F401,E402 - sets the numba cache directory before numba loads
+

@@ -26,11 +26,21 @@ from sandswim_core.config import RunConfig, default_config, parse_yaml
 from sandswim_core.errors import UserError
 from sandswim_ros.msgconv import (compressed_image_array, image_array, point_stamped,
                                   stamp_to_ns)
+from sandswim_ros import readiness
 from sandswim_ros.node_util import OK, WARN, Diagnostics, declare_ranged
 from sandswim_ros.topics import (CAMERA_COMPRESSED, CAMERA_IMAGE, RUN_CONFIG, TRACKING_HEAD,
                                  TRACKING_TAIL, qos_for)
 from tracking import link
 from tracking.calibration import Calibration, load_calibration
+
+
+def _warm_kernels() -> None:
+    """Compile (or load) the numba kernels now, not inside the first camera frame's callback."""
+    import numpy as np
+
+    from tracking.refine import centroid
+
+    centroid(np.zeros((16, 16), np.float32), 8.0, 8.0, 3.0)
 
 
 class TrackerNode(Node):
@@ -69,6 +79,9 @@ class TrackerNode(Node):
         self._t0_ns: int | None = None
         self._window = (time.monotonic(), 0)
         self.create_timer(1.0, self._publish_diagnostics)
+        readiness.report("compiling", "tracker kernels (numba; cached after the first run)")
+        _warm_kernels()
+        readiness.report("ready", "kernels warm, subscribed to the camera")
 
     # ---- inputs ------------------------------------------------------------------------------
     def _on_config(self, msg: String) -> None:

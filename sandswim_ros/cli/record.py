@@ -69,15 +69,34 @@ def run(args) -> int:
         from sandswim_ros.bag.dds import apply_large_sample_profile
 
         apply_large_sample_profile()
+    from sandswim_ros import readiness
     from sandswim_ros.node_util import init_ros
+
+    def on_start(recorder) -> None:
+        print(f"recording to {args.out} "
+              f"({'all topics' if not args.topics else ' '.join(args.topics)}); Ctrl-C to stop",
+              flush=True)
+        readiness.report("waiting", "for the first live message")
+
+        def ready_when_receiving() -> None:
+            # ready once messages flow (a live topic matched), not just the latched run config
+            from sandswim_ros.topics import RUN_CONFIG
+
+            while not stop.is_set():
+                live = [t for t, s in recorder.stats.topics.items()
+                        if s.count and t != RUN_CONFIG]
+                if live:
+                    readiness.report("ready", f"receiving {len(live)} topic(s)")
+                    return
+                stop.wait(0.05)
+
+        threading.Thread(target=ready_when_receiving, daemon=True).start()
 
     init_ros()
     try:
         stats = record(args.out, args.topics or None, duration=args.duration, stop=stop,
                        chunk_seconds=args.chunk_seconds, compression=args.compression,
-                       on_start=lambda r: print(f"recording to {args.out} "
-                                                f"({'all topics' if not args.topics else ' '.join(args.topics)}); "
-                                                "Ctrl-C to stop", flush=True),
+                       on_start=on_start,
                        on_status=status)
     finally:
         rclpy.try_shutdown()

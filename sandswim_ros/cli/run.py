@@ -16,11 +16,22 @@ on Ctrl-C (or after --duration):
   --robot serial  controller -> servo bridge -> --port (the physical robot's microcontroller)
                   [-> tracker on /camera/image_raw when --calibration is given] [-> recorder]
 
-The launcher publishes the run configuration on /sandswim/run_config (transient-local) and the
-controller starts the wave once the robot side (and the recorder) listen, so a recording holds
-the run from its first frame. Node logs go to LOGDIR (default: a folder beside the recording,
-or ./out/run-logs).
+The launcher publishes the run configuration on /sandswim/run_config (transient-local) and
+starts the nodes one by one, each once the one before is ready: the simulator with its kernels
+compiled and its first sample out, the bridge with its serial link up (the microcontroller
+answers), the tracker warm, the recorder receiving. While it waits it says for what; "graph up"
+comes once every node is ready, and the controller (started last) begins the wave only then,
+so a recording holds the run from its first frame. A node not ready in time (e.g. a serial port
+that does not exist, is not permitted or is busy, or a microcontroller that does not answer)
+stops the graph with the reason and exit status 1. Node logs go to LOGDIR (default: a folder
+beside the recording, or ./out/run-logs).
 """
+
+
+#: Niceness of the heavy nodes (tracker, recorder; the simulator lowers its own physics and
+#: renderer thread, not its microcontroller emulator): on a small machine the CPU goes first
+#: to the 20 ms loops of the controller, the bridge and the emulator.
+HEAVY_NICE = 5
 
 
 def register(sub) -> None:
@@ -44,6 +55,11 @@ def register(sub) -> None:
     p.add_argument("--effect", action="append", default=[], metavar="NAME=VALUE,...",
                    help="with --robot sim: physics effect(s) of sim-run")
     p.add_argument("--log-dir", metavar="LOGDIR", help="where node logs go")
+    p.add_argument("--link-timeout", type=finite_float, default=10.0, metavar="S",
+                   help="give up when the serial link is not up after S s (default 10)")
+    p.add_argument("--ready-timeout", type=finite_float, default=180.0, metavar="S",
+                   help="give up when another node is not ready after S s (default 180: a "
+                        "first run compiles the simulator)")
     p.set_defaults(func=run)
 
 
@@ -58,6 +74,7 @@ def build_nodes(args, cfg_path: str, workdir):
     nodes: list[NodeProcess] = []
     listeners = 0  # subscribers of /joint_commands the controller waits for
     calibration = args.calibration
+    wait = args.ready_timeout
     if args.robot == "sim":
         link = Path(workdir) / "mcu"
         sim_args = ["sim-robot", *cfg_args, "--mode", "realtime"]
@@ -67,29 +84,29 @@ def build_nodes(args, cfg_path: str, workdir):
             calibration = str(Path(workdir) / "camera_calibration.yaml")
             sim_args += ["--render", "--image-size", args.image_size, "--calibration-out", calibration]
         if args.direct:
-            nodes.append(NodeProcess("sim_robot", sim_args))
+            nodes.append(NodeProcess("sim_robot", sim_args, wait))
         else:
             sim_args += ["--input", "serial", "--serial-link", str(link)]
-            nodes.append(NodeProcess("sim_robot", sim_args, ready=link.exists))
+            nodes.append(NodeProcess("sim_robot", sim_args, wait))
             # the simulator is the robot here: it alone publishes /joint_states (CONTRACT §3)
             nodes.append(NodeProcess("servo_bridge", ["bridge", *cfg_args, "--port", str(link),
-                                                      "--no-joint-states"]))
+                                                      "--no-joint-states"], args.link_timeout))
         listeners += 1
-        if calibration:
-            nodes[0].ready = (lambda c=Path(calibration), first=nodes[0].ready:
-                              c.exists() and (first is None or first()))
     else:
         if not args.port:
             raise UserError("--robot serial needs --port DEV (the microcontroller's serial device)")
-        nodes.append(NodeProcess("servo_bridge", ["bridge", *cfg_args, "--port", args.port]))
+        nodes.append(NodeProcess("servo_bridge", ["bridge", *cfg_args, "--port", args.port],
+                                 args.link_timeout))
         listeners += 1
     if calibration:
-        nodes.append(NodeProcess("tracker", ["track-live", "--calibration", calibration, *cfg_args]))
+        nodes.append(NodeProcess("tracker", ["track-live", "--calibration", calibration, *cfg_args],
+                                 wait, nice=HEAVY_NICE))
     if args.record:
-        nodes.append(NodeProcess("recorder", ["record", "--force", args.record]))
+        nodes.append(NodeProcess("recorder", ["record", "--force", args.record], wait,
+                                 nice=HEAVY_NICE))
         listeners += 1
     nodes.append(NodeProcess("controller", ["controller", *cfg_args,
-                                            "--wait-for-subscribers", str(listeners)]))
+                                            "--wait-for-subscribers", str(listeners)], wait))
     return nodes
 
 
@@ -97,6 +114,7 @@ def run(args) -> int:
     import logging
     import os
     import signal
+    import sys
     import tempfile
     from pathlib import Path
 
@@ -104,7 +122,7 @@ def run(args) -> int:
     from sandswim_core.config import load_config
     from sandswim_core.errors import UserError
     from sandswim_ros.bag.dds import apply_large_sample_profile
-    from sandswim_ros.graph import Graph, publish_run_config
+    from sandswim_ros.graph import Graph, GraphError, publish_run_config
 
     log = logging.getLogger("sandswim.run")
     cfg = load_config(args.config)
@@ -134,12 +152,13 @@ def run(args) -> int:
     signal.signal(signal.SIGTERM, graph.request_stop)
     print(f"sandswim run: {args.robot} robot; node logs in {log_dir}", flush=True)
     try:
-        graph.start()
+        graph.start(progress=lambda line: print(line, flush=True))
         print("sandswim run: graph up (" + ", ".join(n.name for n in graph.nodes) + "); Ctrl-C stops",
               flush=True)
         status = graph.supervise(args.duration)
-    except RuntimeError as exc:
-        raise UserError(str(exc)) from None
+    except GraphError as exc:
+        print(f"sandswim run: error: {exc}", file=sys.stderr, flush=True)
+        return 1
     finally:
         graph.stop()
         config_node.destroy_node()
