@@ -58,12 +58,15 @@ class NodeProcess:
         self.ready_path = log_dir / f"{self.name}.ready"
         self.ready_path.unlink(missing_ok=True)
         out = open(self.log_path, "w")
-        self.proc = subprocess.Popen([SANDSWIM, *self.args],
+        self.proc = subprocess.Popen(self.command(),
                                      env={**env, readiness.ENV: str(self.ready_path)},
                                      stdout=out, stderr=subprocess.STDOUT, start_new_session=True,
                                      preexec_fn=(lambda n=self.nice: os.nice(n)) if self.nice
                                      else None)
         out.close()
+
+    def command(self) -> list[str]:
+        return [SANDSWIM, *self.args]
 
     def readiness(self) -> readiness.Readiness | None:
         return readiness.read(self.ready_path) if self.ready_path else None

@@ -73,7 +73,21 @@ def test_run_sim_graph_swims_is_tracked_and_stops_on_ctrl_c(tmp_path, ros_env):
     # the tracked markers follow the simulated body: their midpoint stays within a body length
     last = both[-1]
     assert abs(0.5 * (head[last] + tail[last]) - body[-1, 0]) < 0.48
+    # Ready means ready: the robot, the camera and the tracker were all up when the wave began,
+    # so the recording holds them from its first frame (not after a compile stall).
+    def times(topic):
+        return np.array([m.log_time_ns for m in r.raw_messages([topic])], dtype=np.int64)
+
+    t_cmd = times("/joint_commands")[0]
+    for topic in ("/joint_states", "/camera/image_raw", "/tracking/head", "/tracking/tail"):
+        ts = times(topic)
+        assert (ts < t_cmd + 1_000_000_000).sum() > 20, f"{topic}: not within 1 s of the wave"
+    stdout = out.read_text()
+    if "waiting for" in stdout:     # (only printed when a node takes over a second)
+        assert stdout.index("graph up") > stdout.rindex("waiting for"), stdout
     logs = tmp_path / "run-logs"
+    # a watchdog trip in a healthy run is a defect: the 20 ms loops kept their frames
+    assert "watchdog tripped" not in (logs / "sim_robot.log").read_text()
     assert {p.name for p in logs.glob("*.log")} >= {"controller.log", "servo_bridge.log",
                                                   "sim_robot.log", "tracker.log", "recorder.log"}
     assert "Traceback" not in "".join(p.read_text() for p in logs.glob("*.log"))
