@@ -222,6 +222,13 @@ def edges(run: H.HilRun, sig: str, level: int, lo: int, hi: int) -> list[int]:
     return [c for c, v in run.pins.get(sig, []) if v == level and lo <= c < hi]
 
 
+def level_at(run: H.HilRun, sig: str, cyc: int) -> int:
+    """The level of pin ``sig`` at cycle ``cyc`` (its last change at or before it)."""
+    before = [v for c, v in run.pins[sig] if c <= cyc]
+    assert before, f"{sig} never set before cycle {cyc}"
+    return before[-1]
+
+
 def test_schedule_rejections_limp_and_resync(firmware, tmp_path):
     v2 = (1000, 1250, 1500, 1750, 2000, 2400)
     cfg = config_msg(watchdog_ms=1000)      # rejected frames do not feed the watchdog
@@ -322,7 +329,11 @@ def test_watchdog_failsafe(firmware, tmp_path, failsafe):
         if failsafe == P.Failsafe.LIMP:
             assert not tripped
             assert not edges(run, "CLK0", 1, trip_c, span_end)
-            assert run.pins["RST0"][-1][1] == 1 or nxt is not None
+            # LIMP holds the counter in reset (RST0 high, no output high) from the tripped
+            # period to the end of the span: the next FRAME, or the end of the run
+            held_from = trip_c + PERIOD_CYC
+            assert level_at(run, "RST0", held_from) == 1
+            assert not edges(run, "RST0", 0, held_from, span_end)
         else:
             want = held if failsafe == P.Failsafe.HOLD else neutral
             assert len(tripped) >= n_periods_tripped - 1
