@@ -106,7 +106,29 @@ def check_file(path: Path) -> tuple[bool, int]:
             return False, size
         f.seek(size - len(MAGIC) - FOOTER_LEN)
         tail = f.read(FOOTER_LEN + len(MAGIC))
-    return tail[-len(MAGIC):] == MAGIC and tail[0] == 0x02, size
+        has_footer = tail[-len(MAGIC):] == MAGIC and tail[0] == 0x02
+        if has_footer:
+            _check_summary_crc(f, path, size, tail)
+    return has_footer, size
+
+
+def _check_summary_crc(f, path, size: int, footer: bytes) -> None:
+    """The footer's CRC-32 of the summary section (MCAP spec), which the mcap library does not
+    check: a flipped bit in a chunk index would otherwise reorder or misplace messages
+    silently."""
+    import zlib
+
+    summary_start, _offsets, crc = struct.unpack_from("<QQI", footer, 9)
+    if summary_start == 0 or crc == 0:     # no summary, or the writer left the CRC out
+        return
+    end = size - len(MAGIC) - FOOTER_LEN + 1 + 8 + 8 + 8   # through summary_offset_start
+    if not len(MAGIC) <= summary_start <= end:
+        raise BagFormatError(f"{path}: damaged MCAP footer (summary start {summary_start} outside "
+                             f"the file); try `sandswim bag repair {path}`")
+    f.seek(summary_start)
+    if zlib.crc32(f.read(end - summary_start)) != crc:
+        raise BagFormatError(f"{path}: damaged MCAP summary (CRC mismatch); try "
+                             f"`sandswim bag repair {path}`")
 
 
 class BagReader:
