@@ -1,10 +1,16 @@
-"""``sandswim demo``: the main job on the embedded defaults (the simulated seed robot), end to end.
+"""``sandswim demo``: the mission on the embedded defaults (the simulated seed robot), end to end.
 
-Simulates a frequency sweep of the 7-segment robot in the reference RFT medium, writes one bag
-per frequency and ``summary.json`` (as ``sim-run``), checks the bags read back (our reader and
-the independent ``rosbags`` library), and writes ``report.html`` with PNG plots: head and tail
-trajectories, speed against frequency with the eta fit, joint torques per motor beside the
-seed's 0.7 N m peak.
+1. A frequency sweep of the 7-segment robot in the reference RFT medium: one bag per frequency
+   and ``summary.json`` (as ``sim-run``), the bags read back (our reader and the independent
+   ``rosbags`` library), plots of the trajectories, speed against frequency with the eta fit
+   beside the seed's, joint torques beside the seed's 0.7 N m peak.
+2. A hardware-in-the-loop run of the whole graph (``sandswim run --robot sim``: serial bytes,
+   emulated microcontroller, simulated robot, rendered camera, live tracker, recorder), its
+   camera video and the tracker's overlay.
+3. A sim-to-real diagnosis of "real" runs carrying an effect the report names only after the
+   diagnosis, with the fit before and after.
+
+All in one self-contained ``report.html`` (images and VP8/WebM videos embedded).
 """
 from __future__ import annotations
 
@@ -32,7 +38,11 @@ in 6 mm plastic particles, RFT physics) through a frequency sweep and write a re
   DIR/sim_f<F>Hz.mcap         one rosbag2 MCAP bag per frequency (sandswim bag info FILE)
   DIR/summary.json            the numbers (as sandswim sim-run)
 
-Takes about a minute on 2 cores (the first run also compiles the simulator, ~30 s).
+  DIR/hil/                    the hardware-in-the-loop run: run.mcap, camera.webm, overlay.webm
+  DIR/diagnosis/              the sim-to-real diagnosis (report.json, report.html, plots)
+
+report.html is one self-contained page (images and videos embedded). Takes about 2-3 minutes
+on 2 cores (`make venv` has compiled the simulator already).
 """
 
 
@@ -47,6 +57,12 @@ def register(sub) -> None:
                    help="whole cycles measured per frequency after the ramp (default 3)")
     add_config_arg(p)
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--hil-duration", type=float, default=6.0, metavar="S",
+                   help="seconds of the hardware-in-the-loop run (default 6; 0 = skip it)")
+    p.add_argument("--diagnosis-frequency", type=float_list, default=[0.5, 1.0, 1.5],
+                   metavar="F1,F2,...", help="frequencies of the diagnosed runs (default 0.5,1,1.5)")
+    p.add_argument("--diagnosis-cycles", type=int, default=3, metavar="C",
+                   help="cycles per diagnosed run (default 3; 0 = skip the diagnosis)")
     p.set_defaults(func=run)
 
 
@@ -184,7 +200,8 @@ def _table(rows: list[list], header: list[str]) -> str:
     return f"<table><tr>{h}</tr>{body}</table>"
 
 
-def write_report(out: Path, summary: dict, cfg, plots: dict, checks: dict, wall_s: float) -> Path:
+def write_report(out: Path, summary: dict, cfg, plots: dict, checks: dict, wall_s: float,
+                 extra: str = "") -> Path:
     runs = summary["runs"]
     fit = summary["fit"]
     top = max(runs, key=lambda r: r["frequency"])
@@ -214,16 +231,19 @@ def write_report(out: Path, summary: dict, cfg, plots: dict, checks: dict, wall_
     bag_rows = [[name, sum(c["rosbags"].values()), "yes" if c["agree"] else "NO",
                  ", ".join(sorted(c["rosbags"]))] for name, c in checks.items()]
     bags = _table(bag_rows, ["bag", "messages (rosbags)", "sandswim reader agrees", "topics"])
-    imgs = "".join(f'<figure><img src="{html.escape(f)}" alt="{html.escape(k)}"></figure>'
-                   for k, f in plots.items())
+    from ._mission import img_tag
+
+    imgs = "".join(img_tag(out / f, k) for k, f in plots.items())
     effects = ", ".join(f"{e['effect']}{e['parameters']}" for e in summary["effects"]) or "none"
     page = f"""<!doctype html>
 <html><head><meta charset="utf-8"><title>sandswim demo report</title>
 <style>body{{font-family:sans-serif;max-width:1000px;margin:2em auto;color:#222}}
 table{{border-collapse:collapse;margin:1em 0}}td,th{{border:1px solid #bbb;padding:3px 8px;
 font-size:13px;text-align:right}}th{{background:#eee}}figure{{display:inline-block;margin:.5em}}
-img{{max-width:100%}}code{{background:#f4f4f4}}</style></head><body>
+img{{max-width:100%}}code{{background:#f4f4f4}}pre{{background:#f4f4f4;font-size:12px;
+overflow-x:auto}}</style></head><body>
 <h1>sandswim demo: the simulated seed robot</h1>
+<h2>1. Frequency sweep (RFT)</h2>
 <p>{cfg.robot.segments}-segment robot ({cfg.robot.length} m, {cfg.wave.motors} servos,
 A/&lambda; from beta0 = {cfg.wave.amplitude:.3f} rad, {cfg.wave.periods:g} period on the body),
 {cfg.robot.depth} m deep in the <code>{html.escape(cfg.medium.preset)}</code> medium,
@@ -242,6 +262,7 @@ Inspect with <code>sandswim bag info FILE</code>.</p>{bags}
 <p>Numbers: <code>summary.json</code>. Reproduce: <code>sandswim demo --out DIR</code> or
 <code>sandswim sim-run --frequency {','.join(f"{r['frequency']:g}" for r in runs)} --cycles
 {summary['cycles']} --out DIR</code>.</p>
+{extra}
 </body></html>
 """
     path = out / "report.html"
@@ -270,7 +291,22 @@ def run(args) -> int:
     if bad:
         raise UserError(f"bag check failed for {', '.join(bad)}: readers disagree")
     plots = _plots(out, summary, cfg)
-    report = write_report(out, summary, cfg, plots, checks, time.perf_counter() - t0)
+    from . import _mission as M
+
+    extra = ""
+    if args.hil_duration > 0:
+        print(f"sandswim demo: hardware-in-the-loop run of the whole graph ({args.hil_duration:g} s)",
+              file=sys.stderr, flush=True)
+        hil = M.hil_run(out / "hil", cfg, args.hil_duration)
+        M.write_json(out / "hil" / "summary.json", hil)
+        extra += M.hil_section(hil, out / "hil")
+    if args.diagnosis_cycles > 0:
+        print("sandswim demo: sim-to-real diagnosis of runs with a concealed effect",
+              file=sys.stderr, flush=True)
+        dx = M.diagnosis_part(out / "diagnosis", args.diagnosis_frequency, args.diagnosis_cycles)
+        M.write_json(out / "diagnosis" / "demo.json", dx)
+        extra += M.diagnosis_section(dx, out / "diagnosis")
+    report = write_report(out, summary, cfg, plots, checks, time.perf_counter() - t0, extra)
     fit = summary["fit"]
     top = max(summary["runs"], key=lambda r: r["frequency"])
     print(f"eta = {fit['eta']:.3f} (seed: {SEED['eta_dem']} DEM, {SEED['eta_robot']} robot); "
