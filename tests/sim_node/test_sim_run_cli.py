@@ -107,7 +107,8 @@ def test_unknown_physics_is_refused():
 
 def test_demo_writes_report_plots_and_readable_bags(tmp_path):
     out = tmp_path / "demo"
-    r = _sandswim("demo", "--frequency", "0.5,1", "--cycles", "1", "--quiet", "--out", str(out))
+    r = _sandswim("demo", "--frequency", "0.5,1", "--cycles", "1", "--quiet", "--out", str(out),
+                  "--hil-duration", "0", "--diagnosis-cycles", "0")   # (tests/reports runs all)
     assert r.returncode == 0, r.stderr
     page = (out / "report.html").read_text()
     for png in ("trajectories.png", "speed_vs_frequency.png", "torque_amplitude.png",
