@@ -35,6 +35,15 @@ SANDSWIM = str(Path(sys.executable).with_name("sandswim"))
 PROGRESS_EVERY_S = 5.0
 
 
+def _renice(increment: int) -> None:
+    """In a starting node's process: add ``increment`` to its niceness. A negative one (a
+    higher priority) needs CAP_SYS_NICE; without it the node runs at normal priority."""
+    try:
+        os.nice(increment)
+    except OSError:
+        pass
+
+
 class GraphError(RuntimeError):
     """The graph did not come up (or a node failed): the message says which node and why."""
 
@@ -47,7 +56,8 @@ class NodeProcess:
     name: str
     args: list[str]
     ready_timeout: float = 60.0
-    #: Niceness added to the process (the heavy nodes yield the CPU to the 20 ms loops).
+    #: Niceness added to the process: > 0 for the heavy nodes, which yield the CPU to the
+    #: 20 ms loops; < 0 (where permitted) for the nodes that keep those loops.
     nice: int = 0
     proc: subprocess.Popen | None = field(default=None, repr=False)
     log_path: Path | None = None
@@ -61,7 +71,7 @@ class NodeProcess:
         self.proc = subprocess.Popen(self.command(),
                                      env={**env, readiness.ENV: str(self.ready_path)},
                                      stdout=out, stderr=subprocess.STDOUT, start_new_session=True,
-                                     preexec_fn=(lambda n=self.nice: os.nice(n)) if self.nice
+                                     preexec_fn=(lambda n=self.nice: _renice(n)) if self.nice
                                      else None)
         out.close()
 

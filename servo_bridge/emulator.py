@@ -369,6 +369,10 @@ class McuEmulator:
         for k in loop.periods(self._stop):
             if end is not None and self.clock() >= end:
                 return
+            # The firmware receives by interrupt: bytes that came while this process was not
+            # running arrived before the period starts, so they count for its watchdog check.
+            while self._serve_input(0.0):
+                pass
             try:
                 self.tick(loop.deadline(k))
             except Exception:  # a callback's error must not stop the emulated MCU
@@ -379,32 +383,35 @@ class McuEmulator:
         """Output periods skipped because the loop woke up over a period late."""
         return self.frame_loop.overruns if self.frame_loop is not None else 0
 
-    def _serve_input(self, timeout_s: float) -> None:
-        """Wait up to ``timeout_s`` (at most 5 ms) for host bytes and process what came."""
+    def _serve_input(self, timeout_s: float) -> bool:
+        """Wait up to ``timeout_s`` (at most 5 ms) for host bytes and process what came; True
+        if bytes came."""
         fd = self._fd
         if fd is None:
-            time.sleep(min(timeout_s, 0.005))
-            return
+            if timeout_s > 0:
+                time.sleep(min(timeout_s, 0.005))
+            return False
         try:
             ready, _, _ = select.select([fd], [], [], min(timeout_s, 0.005))
         except (OSError, ValueError):
-            return                             # fd closed under us by unplug()
+            return False                       # fd closed under us by unplug()
         if not ready:
-            return
+            return False
         try:
             data = os.read(fd, 4096)
         except BlockingIOError:
-            return
+            return False
         except OSError:
             # EIO: nobody has the slave open (cannot happen while we hold it) or the fd was
             # closed by unplug(): wait for replug.
             time.sleep(0.002)
-            return
+            return False
         if data:
             try:
                 self.feed(data, self.clock())
             except Exception:  # pragma: no cover - the core never raises on input
                 log.exception("emulator receive failed")
+        return bool(data)
 
 
 class EmulatorProcess:
@@ -468,6 +475,7 @@ def _emulator_child(conn, calibrations, link_path: str, nice: int) -> None:
     import signal
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)   # the parent stops it (Ctrl-C reaches both)
+    logging.basicConfig(format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     try:
         os.nice(nice)
     except OSError:

@@ -32,6 +32,9 @@ beside the recording, or ./out/run-logs).
 #: renderer thread, not its microcontroller emulator): on a small machine the CPU goes first
 #: to the 20 ms loops of the controller, the bridge and the emulator.
 HEAVY_NICE = 5
+#: Niceness of the controller and the bridge where the user may raise priorities (CAP_SYS_NICE,
+#: e.g. root or a limits.conf rtprio/nice entry); elsewhere they run at normal priority.
+FRAME_NICE = -5
 
 
 def register(sub) -> None:
@@ -90,13 +93,14 @@ def build_nodes(args, cfg_path: str, workdir):
             nodes.append(NodeProcess("sim_robot", sim_args, wait))
             # the simulator is the robot here: it alone publishes /joint_states (CONTRACT §3)
             nodes.append(NodeProcess("servo_bridge", ["bridge", *cfg_args, "--port", str(link),
-                                                      "--no-joint-states"], args.link_timeout))
+                                                      "--no-joint-states"], args.link_timeout,
+                                     nice=FRAME_NICE))
         listeners += 1
     else:
         if not args.port:
             raise UserError("--robot serial needs --port DEV (the microcontroller's serial device)")
         nodes.append(NodeProcess("servo_bridge", ["bridge", *cfg_args, "--port", args.port],
-                                 args.link_timeout))
+                                 args.link_timeout, nice=FRAME_NICE))
         listeners += 1
     if calibration:
         nodes.append(NodeProcess("tracker", ["track-live", "--calibration", calibration, *cfg_args],
@@ -106,7 +110,8 @@ def build_nodes(args, cfg_path: str, workdir):
                                  nice=HEAVY_NICE))
         listeners += 1
     nodes.append(NodeProcess("controller", ["controller", *cfg_args,
-                                            "--wait-for-subscribers", str(listeners)], wait))
+                                            "--wait-for-subscribers", str(listeners)], wait,
+                                 nice=FRAME_NICE))
     return nodes
 
 
