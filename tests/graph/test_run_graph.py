@@ -87,7 +87,9 @@ def test_run_sim_graph_swims_is_tracked_and_stops_on_ctrl_c(tmp_path, ros_env):
         assert stdout.index("graph up") > stdout.rindex("waiting for"), stdout
     logs = tmp_path / "run-logs"
     # a watchdog trip in a healthy run is a defect: the 20 ms loops kept their frames
-    assert "watchdog tripped" not in (logs / "sim_robot.log").read_text()
+    trips = [ln for ln in (logs / "sim_robot.log").read_text().splitlines() if "watchdog" in ln]
+    assert not trips, (f"{trips} (load average {__import__('os').getloadavg()}; "
+                       f"{(logs / 'controller.log').read_text()[-300:]})")
     assert {p.name for p in logs.glob("*.log")} >= {"controller.log", "servo_bridge.log",
                                                   "sim_robot.log", "tracker.log", "recorder.log"}
     assert "Traceback" not in "".join(p.read_text() for p in logs.glob("*.log"))
