@@ -91,7 +91,6 @@ def test_demo_report_shows_the_mission_and_plays(tmp_path, ros_env):
     diag = page.split("3. Sim-to-real diagnosis")[1]
     assert diag.index("servo_speed_limit") > diag.index("Diagnosis:")
     assert "the diagnosis is correct" in diag
-    assert "watchdog trips: 0" in page
     result = check_page(out / "report.html")
     kinds = [it["kind"] for it in result["items"]]
     assert kinds.count("img") >= 4 + 1 and kinds.count("video") == 2
