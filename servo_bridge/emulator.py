@@ -24,13 +24,16 @@ import threading
 import time
 import tty
 from dataclasses import dataclass
-from typing import Callable, Sequence
+from typing import Callable
 
 import numpy as np
 
 from . import protocol as P
 from .calibration import ServoCalibration
 from .cd4017 import CounterLayout, FrameSchedule, frame_violation, schedule_frame
+from sandswim_core.constants import FRAME_PERIOD_NS
+from sandswim_core.realtime import DeadlineLoop, Overrun
+
 from .worker import Worker
 
 log = logging.getLogger(__name__)
@@ -221,7 +224,7 @@ class McuEmulator:
     def __init__(self, fd_or_path: int | str | None = None, calibration=None,
                  on_targets: TargetsCallback | None = None,
                  on_output: OutputCallback | None = None, link_path: str | None = None,
-                 clock: Callable[[], int] = time.monotonic_ns, frame_ns: int = 20_000_000):
+                 clock: Callable[[], int] = time.monotonic_ns, frame_ns: int = FRAME_PERIOD_NS):
         self.calibration = _as_calibration(calibration)
         self.on_targets = on_targets
         self.on_output = on_output
@@ -237,6 +240,7 @@ class McuEmulator:
         self.path: str | None = None
         self.outputs_seen = 0
         self.bytes_in = 0
+        self.frame_loop: DeadlineLoop | None = None
         self._own_pty = fd_or_path is None
         self._open(fd_or_path)
 
@@ -352,48 +356,141 @@ class McuEmulator:
         self.close()
 
     def run(self, duration_s: float | None = None) -> None:
-        """Read host bytes and run output periods until :meth:`stop` (or ``duration_s``)."""
-        next_period = self.clock()
-        end = None if duration_s is None else next_period + int(duration_s * 1e9)
-        while not self._stop.is_set():
-            now = self.clock()
-            if end is not None and now >= end:
+        """Read host bytes and run output periods until :meth:`stop` (or ``duration_s``).
+
+        Periods start on the frame clock; a period whose deadline passed while the process was
+        suspended is skipped, as the firmware's timer interrupt would not queue it either.
+        """
+        loop = DeadlineLoop(self.frame_ns, Overrun.SKIP, spin_ns=0, clock=self.clock,
+                            idle=self._serve_input)
+        loop.start()
+        self.frame_loop = loop
+        end = None if duration_s is None else loop.t0_ns + int(duration_s * 1e9)
+        for k in loop.periods(self._stop):
+            if end is not None and self.clock() >= end:
                 return
-            if now >= next_period:
-                try:
-                    self.tick(next_period)
-                except Exception:  # a callback's error must not stop the emulated MCU
-                    log.exception("emulator period failed")
-                next_period += self.frame_ns
-                if now - next_period > self.frame_ns:       # fell behind (suspended): skip
-                    next_period = now + self.frame_ns
-                continue
-            wait = (next_period - now) / 1e9
-            fd = self._fd
-            if fd is None:
-                time.sleep(min(wait, 0.005))
-                continue
+            # The firmware receives by interrupt: bytes that came while this process was not
+            # running arrived before the period starts, so they count for its watchdog check.
+            while self._serve_input(0.0):
+                pass
             try:
-                ready, _, _ = select.select([fd], [], [], min(wait, 0.005))
-            except (OSError, ValueError):
-                continue                       # fd closed under us by unplug()
-            if ready:
+                self.tick(loop.deadline(k))
+            except Exception:  # a callback's error must not stop the emulated MCU
+                log.exception("emulator period failed")
+
+    @property
+    def overruns(self) -> int:
+        """Output periods skipped because the loop woke up over a period late."""
+        return self.frame_loop.overruns if self.frame_loop is not None else 0
+
+    def _serve_input(self, timeout_s: float) -> bool:
+        """Wait up to ``timeout_s`` (at most 5 ms) for host bytes and process what came; True
+        if bytes came."""
+        fd = self._fd
+        if fd is None:
+            if timeout_s > 0:
+                time.sleep(min(timeout_s, 0.005))
+            return False
+        try:
+            ready, _, _ = select.select([fd], [], [], min(timeout_s, 0.005))
+        except (OSError, ValueError):
+            return False                       # fd closed under us by unplug()
+        if not ready:
+            return False
+        try:
+            data = os.read(fd, 4096)
+        except BlockingIOError:
+            return False
+        except OSError:
+            # EIO: nobody has the slave open (cannot happen while we hold it) or the fd was
+            # closed by unplug(): wait for replug.
+            time.sleep(0.002)
+            return False
+        if data:
+            try:
+                self.feed(data, self.clock())
+            except Exception:  # pragma: no cover - the core never raises on input
+                log.exception("emulator receive failed")
+        return bool(data)
+
+
+class EmulatorProcess:
+    """A :class:`McuEmulator` on its own pty in a child process, its joint targets sent back.
+
+    The emulated microcontroller keeps its 20 ms output periods only if nothing can hold it up;
+    in the simulator's process it shares the interpreter lock with the physics and the camera
+    renderer, and on a two-core machine a long kernel call or an image publish delayed it past
+    its own watchdog. In a process of its own (higher priority where permitted) it runs like the
+    separate chip it stands for. ``on_targets(angles_rad, t_ns)`` is called in this process (a
+    reader thread) with the monotonic time of the output period (the clock is system-wide).
+    """
+
+    def __init__(self, calibration: ServoCalibration, on_targets: TargetsCallback,
+                 link_path: str, nice: int = -5, start_timeout_s: float = 30.0):
+        import multiprocessing as mp
+
+        ctx = mp.get_context("spawn")      # never fork a process that runs DDS threads
+        self._conn, child = ctx.Pipe(duplex=True)
+        self._proc = ctx.Process(target=_emulator_child,
+                                 args=(child, list(calibration.calibrations), link_path, nice),
+                                 name="mcu-emulator", daemon=True)
+        self._proc.start()
+        child.close()
+        if not self._conn.poll(start_timeout_s):
+            self.close()
+            raise RuntimeError("the microcontroller emulator process did not start")
+        kind, self.path = self._conn.recv()
+        self.link_path = link_path
+        self.on_targets = on_targets
+        self._reader = threading.Thread(target=self._read, name="mcu-emulator-targets",
+                                        daemon=True)
+        self._reader.start()
+
+    def _read(self) -> None:
+        while True:
+            try:
+                msg = self._conn.recv()
+            except (EOFError, OSError):
+                return
+            if msg[0] == "targets":
                 try:
-                    data = os.read(fd, 4096)
-                except BlockingIOError:
-                    continue
-                except OSError:
-                    # EIO: nobody has the slave open (cannot happen while we hold it) or the
-                    # fd was closed by unplug(): wait for replug.
-                    time.sleep(0.002)
-                    continue
-                if data:
-                    try:
-                        self.feed(data, self.clock())
-                    except Exception:  # pragma: no cover - the core never raises on input
-                        log.exception("emulator receive failed")
+                    self.on_targets(np.asarray(msg[1], dtype=float), msg[2])
+                except Exception:  # the receiver's error must not end the link
+                    log.exception("emulator targets callback failed")
+
+    def close(self) -> None:
+        try:
+            self._conn.send(("stop", None))
+        except (OSError, ValueError):
+            pass
+        self._proc.join(timeout=3.0)
+        if self._proc.is_alive():
+            self._proc.terminate()
+            self._proc.join(timeout=2.0)
+        self._conn.close()
 
 
-def pulses_of(schedules: Sequence[OutputFrame]) -> list[tuple[int, ...] | None]:
-    """The pulse tuples of a list of output periods (None for periods without pulses)."""
-    return [o.pulses_us for o in schedules]
+def _emulator_child(conn, calibrations, link_path: str, nice: int) -> None:
+    """The child process of :class:`EmulatorProcess`."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)   # the parent stops it (Ctrl-C reaches both)
+    logging.basicConfig(format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    try:
+        os.nice(nice)
+    except OSError:
+        pass                                       # not permitted: normal priority
+    emu = McuEmulator(None, ServoCalibration(calibrations), link_path=link_path,
+                      on_targets=lambda a, t: conn.send(("targets", a.tolist(), int(t))))
+    emu.start()
+    conn.send(("path", emu.path))
+    try:
+        while True:
+            try:
+                msg = conn.recv()
+            except (EOFError, OSError):
+                break                              # the parent is gone
+            if msg[0] == "stop":
+                break
+    finally:
+        emu.close()
