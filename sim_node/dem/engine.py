@@ -199,7 +199,7 @@ class DemSystem:
         self.nstart = np.zeros(n + 1, np.int64)
         self.pi = np.zeros(0, np.int32)
         self.pj = np.zeros(0, np.int32)
-        self.hist = np.zeros((0, 3))
+        self.hist = np.zeros((0, self.params.history_width))
         self._list_width = INITIAL_MAX_NEIGHBOURS
 
     def rebuild(self) -> None:
@@ -241,7 +241,7 @@ class DemSystem:
             width = int(most + 4)
         self._list_width = width
         nstart, pi, pj = K.compress_list(nbr, nn)
-        hist = np.zeros((len(pj), 3))
+        hist = np.zeros((len(pj), self.params.history_width))
         K.transfer_history(order, inv_order, nstart, pj, hist, old_nstart, old_pj, old_hist)
         self.nstart, self.pi, self.pj, self.hist = nstart, pi, pj, hist
         self._chunk_layout()
@@ -266,8 +266,9 @@ class DemSystem:
         forces and its batch scratch (see :func:`.kernels.pair_forces`)."""
         self.max_disp2 = np.zeros(nchunks)
         self.wall_force = np.zeros((nchunks, 6))
-        self.scratch_in = np.zeros((nchunks, K.NIN * K.BATCH))
-        self.scratch_out = np.zeros((nchunks, K.NOUT * K.BATCH))
+        # rows for the contact-law variants too (the default law uses the first NIN / NOUT)
+        self.scratch_in = np.zeros((nchunks, K.NIN_LAW * K.BATCH))
+        self.scratch_out = np.zeros((nchunks, K.NOUT_LAW * K.BATCH))
 
     def _chunk_layout(self) -> None:
         """Force-loop chunks of the new list and their halos (see :mod:`.kernels`)."""
@@ -332,8 +333,22 @@ class DemSystem:
             if not np.isfinite(self.x[:8]).all():
                 raise FloatingPointError("DEM state became non-finite (time step too long?)")
 
+    def _fit_history(self) -> None:
+        """Give every contact the history the law needs (``params.history_width`` floats:
+        the rolling spring of epsd added or dropped), keeping what is there. The parameters
+        may change between runs (``system.params = ...``), so this runs before each advance."""
+        width = self.params.history_width
+        for name in ("hist", "whist", "bhist"):
+            a = getattr(self, name)
+            if a.shape[-1] != width:
+                b = np.zeros(a.shape[:-1] + (width,))
+                q = min(width, a.shape[-1])
+                b[..., :q] = a[..., :q]
+                setattr(self, name, b)
+
     def _advance(self, chunk: int, tr: np.ndarray):
         p = self.params
+        self._fit_history()
         args = (
             self.x, self.v, self.w, self.rad, self.inv_m, self.inv_i, self.x_ref,
             self.pi, self.pj, self.hist, self.f, self.t, self.hf, self.ht, self.cb,
@@ -343,7 +358,8 @@ class DemSystem:
             self.bfree, self.bmass, self.breach, self.bdisp,
             self.cand, self.cand_body, self.ncand, self.cand_f, self.bhist,
             self.bforce_chunks, self.bforce, self.bforce_sum, tr, p.gravity, p.k, p.G_n, p.kt,
-            p.G_t, p.mu_pp, p.mu_pb, p.mu_pw, p.dt, p.skin, self.max_disp2)
+            p.G_t, p.mu_pp, p.mu_pb, p.mu_pw, p.dt, p.skin, self.max_disp2, p.law_code,
+            p.law_params)
         if (self.persistent_threads and team.usable(self.threads)
                 and self.bforce_chunks.shape[0] == self.threads):
             # a persistent thread team: no thread-pool launch per phase (team.py)

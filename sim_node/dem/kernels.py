@@ -139,6 +139,291 @@ def _contact_batch(m, inp, out, k, gn, kt, gt, mu, dt):
         out[11 * BATCH + e] = aj * cz
 
 
+# --------------------------------------------------------------------------------------------
+# Contact-law variants (CONTRACT §9; params.py's docstring): only ``law != 0`` runs them. The
+# default law keeps its own kernels above untouched, so its numbers are bit for bit those of
+# the engine before the variants existed, and the variants cost it one branch per batch.
+# --------------------------------------------------------------------------------------------
+#: ``law`` codes: tangential index + 2 * rolling index (DemParams.law_code)
+TANG_SLIDING = 1
+ROLL_CDT = 1
+ROLL_EPSD = 2
+#: rows of the variants' batch scratch: the NIN / NOUT above, plus the rolling spring (3) in,
+#: the rolling torque on i (3) and the rolling spring (3) out
+NIN_LAW = NIN + 3
+NOUT_LAW = NOUT + 6
+#: 4 pi / 3 (sphere volume per r^3)
+_VOL = 4.0 * math.pi / 3.0
+
+
+@njit(cache=True, fastmath=True, inline="always")
+def _sliding(vtx, vty, vtz, fn, mu, v0, inv_mt, dt):
+    """The seed group's ``F_t = -mu F_n tanh(|v_t|/v_s) v_t/|v_t|`` (N).
+
+    ``v_s = max(v0, mu F_n dt inv_mt)``: below ``v_s`` the law is a viscous one of slope
+    ``mu F_n / v_s``, which never removes more than the whole slip in one step (``inv_mt``:
+    inverse tangential mass of the contact, 1/kg)."""
+    s = math.sqrt(vtx * vtx + vty * vty + vtz * vtz)
+    fmax = mu * fn
+    vs = max(v0, fmax * dt * inv_mt)
+    c = fmax * math.tanh(s / vs) / max(s, 1e-300)
+    return -c * vtx, -c * vty, -c * vtz
+
+
+@njit(cache=True, fastmath=True, inline="always")
+def _rolling(roll, mx, my, mz, wrx, wry, wrz, nx, ny, nz, sd, fn, k, mu_r, reff, w0, inv_ir, dt):
+    """Rolling-resistance torque (N m) on i and its new spring (epsd): returns
+    (Mx, My, Mz, mx, my, mz). ``w_r`` relative rotation rate (rad/s), normal part removed here;
+    ``inv_ir`` inverse rotational inertia of the relative rolling (1/(kg m^2))."""
+    wn = wrx * nx + wry * ny + wrz * nz
+    wrx -= wn * nx
+    wry -= wn * ny
+    wrz -= wn * nz
+    mmax = mu_r * reff * fn
+    if roll == ROLL_CDT:
+        s = math.sqrt(wrx * wrx + wry * wry + wrz * wrz)
+        ws = max(w0, mmax * dt * inv_ir)
+        c = mmax * math.tanh(s / ws) / max(s, 1e-300)
+        return -c * wrx, -c * wry, -c * wrz, 0.0, 0.0, 0.0
+    # epsd: the spring rotated into the tangent plane, loaded by the rolling, plastic at mmax
+    mn = mx * nx + my * ny + mz * nz
+    kr = 2.25 * 1.5 * k * sd * mu_r * mu_r * reff * reff
+    mx = mx - mn * nx - kr * wrx * dt
+    my = my - mn * ny - kr * wry * dt
+    mz = mz - mn * nz - kr * wrz * dt
+    m2 = mx * mx + my * my + mz * mz
+    scale = mmax / math.sqrt(max(m2, 1e-300)) if m2 > mmax * mmax else 1.0
+    mx *= scale
+    my *= scale
+    mz *= scale
+    return mx, my, mz, mx, my, mz
+
+
+@njit(cache=True, fastmath=True, error_model="numpy")
+def _contact_batch_law(m, inp, out, k, gn, kt, gt, mu, dt, law, lawp):
+    """:func:`_contact_batch` with a contact-law variant (``law`` != 0; ``lawp`` =
+    [slip_v0, roll_w0, mu_r, density]). Rows as there, plus input 17-19 the rolling spring,
+    output 12-14 the rolling torque on i (j gets minus it) and 15-17 the rolling spring."""
+    tang = law % 2
+    roll = law // 2
+    v0 = lawp[0]
+    w0 = lawp[1]
+    mu_r = lawp[2]
+    rho = lawp[3]
+    for e in range(m):
+        dx = inp[0 * BATCH + e]
+        dy = inp[1 * BATCH + e]
+        dz = inp[2 * BATCH + e]
+        ri = inp[12 * BATCH + e]
+        rj = inp[13 * BATCH + e]
+        r2 = dx * dx + dy * dy + dz * dz
+        rs = ri + rj
+        keep = 1.0 if r2 < rs * rs else 0.0
+        r = math.sqrt(r2)
+        invr = 1.0 / r
+        nx = dx * invr
+        ny = dy * invr
+        nz = dz * invr
+        delta = max(rs - r, 0.0)
+        sd = math.sqrt(delta)
+        vx = inp[3 * BATCH + e]
+        vy = inp[4 * BATCH + e]
+        vz = inp[5 * BATCH + e]
+        vn = vx * nx + vy * ny + vz * nz
+        fn = max(sd * (k * delta - gn * vn), 0.0) * keep
+        ai = ri - 0.5 * delta
+        aj = rj - 0.5 * delta
+        wix = inp[6 * BATCH + e]
+        wiy = inp[7 * BATCH + e]
+        wiz = inp[8 * BATCH + e]
+        wjx = inp[9 * BATCH + e]
+        wjy = inp[10 * BATCH + e]
+        wjz = inp[11 * BATCH + e]
+        wsx = ai * wix + aj * wjx
+        wsy = ai * wiy + aj * wjy
+        wsz = ai * wiz + aj * wjz
+        vtx = vx - (wsy * nz - wsz * ny) - vn * nx
+        vty = vy - (wsz * nx - wsx * nz) - vn * ny
+        vtz = vz - (wsx * ny - wsy * nx) - vn * nz
+        inv_mi = 1.0 / (rho * _VOL * ri * ri * ri)
+        inv_mj = 1.0 / (rho * _VOL * rj * rj * rj)
+        if tang == TANG_SLIDING:
+            # a tangential impulse changes the slip through both masses and both spins
+            # (a^2 / I = 2.5 / m for a solid sphere)
+            ftx, fty, ftz = _sliding(vtx, vty, vtz, fn, mu, v0, 3.5 * (inv_mi + inv_mj), dt)
+            hx = 0.0
+            hy = 0.0
+            hz = 0.0
+        else:
+            ftx, fty, ftz, hx, hy, hz = _tangential(
+                inp[14 * BATCH + e], inp[15 * BATCH + e], inp[16 * BATCH + e], vtx, vty, vtz,
+                nx, ny, nz, sd, fn, kt, gt, mu, dt)
+        if roll != 0:
+            reff = ri * rj / rs
+            inv_ir = 2.5 * (inv_mi / (ri * ri) + inv_mj / (rj * rj))
+            mrx, mry, mrz, sx, sy, sz = _rolling(
+                roll, inp[17 * BATCH + e], inp[18 * BATCH + e], inp[19 * BATCH + e],
+                wix - wjx, wiy - wjy, wiz - wjz, nx, ny, nz, sd, fn, k, mu_r, reff, w0, inv_ir, dt)
+        else:
+            mrx = 0.0
+            mry = 0.0
+            mrz = 0.0
+            sx = 0.0
+            sy = 0.0
+            sz = 0.0
+        out[0 * BATCH + e] = hx * keep
+        out[1 * BATCH + e] = hy * keep
+        out[2 * BATCH + e] = hz * keep
+        out[3 * BATCH + e] = fn * nx + ftx
+        out[4 * BATCH + e] = fn * ny + fty
+        out[5 * BATCH + e] = fn * nz + ftz
+        cx = ny * ftz - nz * fty
+        cy = nz * ftx - nx * ftz
+        cz = nx * fty - ny * ftx
+        out[6 * BATCH + e] = ai * cx
+        out[7 * BATCH + e] = ai * cy
+        out[8 * BATCH + e] = ai * cz
+        out[9 * BATCH + e] = aj * cx
+        out[10 * BATCH + e] = aj * cy
+        out[11 * BATCH + e] = aj * cz
+        out[12 * BATCH + e] = mrx * keep
+        out[13 * BATCH + e] = mry * keep
+        out[14 * BATCH + e] = mrz * keep
+        out[15 * BATCH + e] = sx * keep
+        out[16 * BATCH + e] = sy * keep
+        out[17 * BATCH + e] = sz * keep
+
+
+@njit(cache=True, fastmath=True, error_model="numpy", inline="always")
+def _pair_chunk_law(c, x, v, w, rad, pi, pj, hist, f, t, hf, ht, cb, eb, hoff, k, gn, kt, gt, mu,
+                    dt, scratch_in, scratch_out, law, lawp):
+    """:func:`_pair_chunk` with a contact-law variant (``law`` != 0). ``hist`` has 6 columns
+    for epsd (tangential spring, rolling spring), else 3."""
+    hi = cb[c + 1]
+    ho = hoff[c] - hi
+    inp = scratch_in[c]
+    out = scratch_out[c]
+    epsd = hist.shape[1] > 3
+    for e0 in range(eb[c], eb[c + 1], BATCH):
+        m = min(BATCH, eb[c + 1] - e0)
+        for q in range(m):
+            e = e0 + q
+            i = pi[e]
+            j = pj[e]
+            inp[0 * BATCH + q] = x[i, 0] - x[j, 0]
+            inp[1 * BATCH + q] = x[i, 1] - x[j, 1]
+            inp[2 * BATCH + q] = x[i, 2] - x[j, 2]
+            inp[3 * BATCH + q] = v[i, 0] - v[j, 0]
+            inp[4 * BATCH + q] = v[i, 1] - v[j, 1]
+            inp[5 * BATCH + q] = v[i, 2] - v[j, 2]
+            inp[6 * BATCH + q] = w[i, 0]
+            inp[7 * BATCH + q] = w[i, 1]
+            inp[8 * BATCH + q] = w[i, 2]
+            inp[9 * BATCH + q] = w[j, 0]
+            inp[10 * BATCH + q] = w[j, 1]
+            inp[11 * BATCH + q] = w[j, 2]
+            inp[12 * BATCH + q] = rad[i]
+            inp[13 * BATCH + q] = rad[j]
+            inp[14 * BATCH + q] = hist[e, 0]
+            inp[15 * BATCH + q] = hist[e, 1]
+            inp[16 * BATCH + q] = hist[e, 2]
+            if epsd:
+                inp[17 * BATCH + q] = hist[e, 3]
+                inp[18 * BATCH + q] = hist[e, 4]
+                inp[19 * BATCH + q] = hist[e, 5]
+            else:
+                inp[17 * BATCH + q] = 0.0
+                inp[18 * BATCH + q] = 0.0
+                inp[19 * BATCH + q] = 0.0
+        _contact_batch_law(m, inp, out, k, gn, kt, gt, mu, dt, law, lawp)
+        for q in range(m):
+            e = e0 + q
+            i = pi[e]
+            j = pj[e]
+            hist[e, 0] = out[0 * BATCH + q]
+            hist[e, 1] = out[1 * BATCH + q]
+            hist[e, 2] = out[2 * BATCH + q]
+            if epsd:
+                hist[e, 3] = out[15 * BATCH + q]
+                hist[e, 4] = out[16 * BATCH + q]
+                hist[e, 5] = out[17 * BATCH + q]
+            fx = out[3 * BATCH + q]
+            fy = out[4 * BATCH + q]
+            fz = out[5 * BATCH + q]
+            mrx = out[12 * BATCH + q]
+            mry = out[13 * BATCH + q]
+            mrz = out[14 * BATCH + q]
+            f[i, 0] += fx
+            f[i, 1] += fy
+            f[i, 2] += fz
+            t[i, 0] += mrx - out[6 * BATCH + q]
+            t[i, 1] += mry - out[7 * BATCH + q]
+            t[i, 2] += mrz - out[8 * BATCH + q]
+            tjx = out[9 * BATCH + q] + mrx
+            tjy = out[10 * BATCH + q] + mry
+            tjz = out[11 * BATCH + q] + mrz
+            if j < hi:
+                _take_reaction(f, t, j, fx, fy, fz, tjx, tjy, tjz)
+            else:
+                _take_reaction(hf, ht, ho + j, fx, fy, fz, tjx, tjy, tjz)
+
+
+@njit(cache=True, fastmath=True, inline="always")
+def _surface_contact_law(i, slot, hist, vrx, vry, vrz, nx, ny, nz, delta, w, rad, k, gn, kt, gt,
+                         mu, dt, law, lawp, obx, oby, obz):
+    """:func:`_surface_contact` with a contact-law variant (``law`` != 0); ``ob`` is the
+    surface's rotation rate (rad/s). Returns (F (3), torque on i (3), rolling torque (3)):
+    the surface's reaction torque is minus the rolling torque plus the force's moment."""
+    tang = law % 2
+    roll = law // 2
+    ri = rad[i]
+    arm = ri - delta
+    sd = math.sqrt(delta)
+    vn = vrx * nx + vry * ny + vrz * nz
+    fn = sd * (k * delta - gn * vn)
+    if fn < 0.0:
+        fn = 0.0
+    wsx = arm * w[i, 0]
+    wsy = arm * w[i, 1]
+    wsz = arm * w[i, 2]
+    vtx = vrx - (wsy * nz - wsz * ny) - vn * nx
+    vty = vry - (wsz * nx - wsx * nz) - vn * ny
+    vtz = vrz - (wsx * ny - wsy * nx) - vn * nz
+    inv_mi = 1.0 / (lawp[3] * _VOL * ri * ri * ri)
+    if tang == TANG_SLIDING:
+        ftx, fty, ftz = _sliding(vtx, vty, vtz, fn, mu, lawp[0], 3.5 * inv_mi, dt)
+    else:
+        ftx, fty, ftz, hx, hy, hz = _tangential(
+            hist[i, slot, 0], hist[i, slot, 1], hist[i, slot, 2], vtx, vty, vtz,
+            nx, ny, nz, sd, fn, kt, gt, mu, dt)
+        hist[i, slot, 0] = hx
+        hist[i, slot, 1] = hy
+        hist[i, slot, 2] = hz
+    mrx = 0.0
+    mry = 0.0
+    mrz = 0.0
+    if roll != 0:
+        s0 = 0.0
+        s1 = 0.0
+        s2 = 0.0
+        if roll == ROLL_EPSD:
+            s0 = hist[i, slot, 3]
+            s1 = hist[i, slot, 4]
+            s2 = hist[i, slot, 5]
+        mrx, mry, mrz, s0, s1, s2 = _rolling(
+            roll, s0, s1, s2, w[i, 0] - obx, w[i, 1] - oby, w[i, 2] - obz, nx, ny, nz, sd, fn,
+            k, lawp[2], ri, lawp[1], 2.5 * inv_mi / (ri * ri), dt)
+        if roll == ROLL_EPSD:
+            hist[i, slot, 3] = s0
+            hist[i, slot, 4] = s1
+            hist[i, slot, 5] = s2
+    cx = ny * ftz - nz * fty
+    cy = nz * ftx - nx * ftz
+    cz = nx * fty - ny * ftx
+    return (fn * nx + ftx, fn * ny + fty, fn * nz + ftz, mrx - arm * cx, mry - arm * cy,
+            mrz - arm * cz, mrx, mry, mrz)
+
+
 @njit(cache=True, fastmath=True, inline="always")
 def _take_reaction(f, t, row, fx, fy, fz, tx, ty, tz):
     """Partner j's side of a pair: minus the force, minus its torque, into row ``row``."""
@@ -152,8 +437,12 @@ def _take_reaction(f, t, row, fx, fy, fz, tx, ty, tz):
 
 @njit(cache=True, fastmath=True, error_model="numpy", inline="always")
 def _pair_chunk(c, x, v, w, rad, pi, pj, hist, f, t, hf, ht, cb, eb, hoff, k, gn, kt, gt, mu, dt,
-                scratch_in, scratch_out):
+                scratch_in, scratch_out, law, lawp):
     """Chunk ``c`` of :func:`pair_forces` (shared by the thread team of :mod:`.team`)."""
+    if law != 0:
+        _pair_chunk_law(c, x, v, w, rad, pi, pj, hist, f, t, hf, ht, cb, eb, hoff, k, gn, kt, gt,
+                        mu, dt, scratch_in, scratch_out, law, lawp)
+        return
     hi = cb[c + 1]
     ho = hoff[c] - hi  # halo row of partner j >= hi: ho + j
     inp = scratch_in[c]
@@ -209,15 +498,16 @@ def _pair_chunk(c, x, v, w, rad, pi, pj, hist, f, t, hf, ht, cb, eb, hoff, k, gn
 
 @njit(cache=True, fastmath=True, error_model="numpy", parallel=True)
 def pair_forces(x, v, w, rad, pi, pj, hist, f, t, hf, ht, cb, eb, hoff, k, gn, kt, gt, mu, dt,
-                scratch_in, scratch_out):
+                scratch_in, scratch_out, law, lawp):
     """Particle-particle contact forces and torques into ``f``/``t`` and the chunks' halos.
 
     ``scratch_in`` (nchunks, NIN*BATCH) and ``scratch_out`` (nchunks, NOUT*BATCH): per-chunk
-    batch buffers (contents do not matter).
+    batch buffers (contents do not matter); ``law``, ``lawp``: contact-law variant
+    (DemParams.law_code, law_params; 0 = CONTRACT §9's law).
     """
     for c in prange(cb.shape[0] - 1):
         _pair_chunk(c, x, v, w, rad, pi, pj, hist, f, t, hf, ht, cb, eb, hoff, k, gn, kt, gt, mu,
-                    dt, scratch_in, scratch_out)
+                    dt, scratch_in, scratch_out, law, lawp)
 
 
 @njit(cache=True)
@@ -292,9 +582,53 @@ def _surface_contact(i, slot, hist, vrx, vry, vrz, nx, ny, nz, delta, w, rad, k,
     return (fn * nx + ftx, fn * ny + fty, fn * nz + ftz, -arm * cx, -arm * cy, -arm * cz)
 
 
+@njit(cache=True, fastmath=True)
+def _wall_forces_law(lo, hi, x, v, w, rad, f, t, whist, wall_lo, wall_hi, wall_on, k, gn, kt, gt,
+                     mu_w, dt, skin, law, lawp):
+    """Wall contacts of particles ``lo .. hi-1`` under a contact-law variant, added into
+    ``f``/``t``; returns the normal force on each of the 6 walls (N). As in
+    :func:`_integrate_chunk`: only particles within a skin of a wall are checked, and the
+    history of walls they left is cleared."""
+    wfs = np.zeros(6)
+    for i in range(lo, hi):
+        ri = rad[i]
+        band = ri + skin
+        if not (x[i, 0] - wall_lo[0] < band or wall_hi[0] - x[i, 0] < band
+                or x[i, 1] - wall_lo[1] < band or wall_hi[1] - x[i, 1] < band
+                or x[i, 2] - wall_lo[2] < band or wall_hi[2] - x[i, 2] < band):
+            continue
+        for ax in range(3):
+            for side in range(2):
+                wl = 2 * ax + side
+                if side == 0:
+                    delta = ri - (x[i, ax] - wall_lo[ax])
+                else:
+                    delta = ri - (wall_hi[ax] - x[i, ax])
+                if wall_on[wl] and delta > 0.0:
+                    sgn = 1.0 if side == 0 else -1.0
+                    nx = sgn if ax == 0 else 0.0
+                    ny = sgn if ax == 1 else 0.0
+                    nz = sgn if ax == 2 else 0.0
+                    wfx, wfy, wfz, wtx, wty, wtz, _mx, _my, _mz = _surface_contact_law(
+                        i, wl, whist, v[i, 0], v[i, 1], v[i, 2], nx, ny, nz, delta, w, rad, k,
+                        gn, kt, gt, mu_w, dt, law, lawp, 0.0, 0.0, 0.0)
+                    f[i, 0] += wfx
+                    f[i, 1] += wfy
+                    f[i, 2] += wfz
+                    t[i, 0] += wtx
+                    t[i, 1] += wty
+                    t[i, 2] += wtz
+                    wfs[wl] += wfx * nx + wfy * ny + wfz * nz
+                else:
+                    for q in range(whist.shape[2]):
+                        whist[i, wl, q] = 0.0
+    return wfs[0], wfs[1], wfs[2], wfs[3], wfs[4], wfs[5]
+
+
 @njit(cache=True, fastmath=True, inline="always")
 def _integrate_chunk(c, x, v, w, rad, inv_m, inv_i, x_ref, f, t, hf, ht, cb, hoff, whist, wall_lo,
-                     wall_hi, wall_on, wall_force, g, k, gn, kt, gt, mu_w, dt, skin, max_disp2):
+                     wall_hi, wall_on, wall_force, g, k, gn, kt, gt, mu_w, dt, skin, max_disp2, law,
+                     lawp):
     """Chunk ``c`` of :func:`integrate` (shared by the thread team of :mod:`.team`)."""
     lo = cb[c]
     hi = cb[c + 1]
@@ -325,6 +659,13 @@ def _integrate_chunk(c, x, v, w, rad, inv_m, inv_i, x_ref, f, t, hf, ht, cb, hof
     wf3 = 0.0
     wf4 = 0.0
     wf5 = 0.0
+    if law != 0:
+        # the variants' wall contacts in a pass of their own (in the loop below, even a
+        # branch that is never taken changes how LLVM compiles the default law's walls, and
+        # its numbers in the last bits)
+        wf0, wf1, wf2, wf3, wf4, wf5 = _wall_forces_law(lo, hi, x, v, w, rad, f, t, whist,
+                                                        wall_lo, wall_hi, wall_on, k, gn, kt,
+                                                        gt, mu_w, dt, skin, law, lawp)
     for i in range(lo, hi):
         fx = f[i, 0]
         fy = f[i, 1]
@@ -342,7 +683,7 @@ def _integrate_chunk(c, x, v, w, rad, inv_m, inv_i, x_ref, f, t, hf, ht, cb, hof
         # walls: only particles within a skin of a wall do the full check (which also
         # clears the history of walls they left; they cannot cross the band in one step)
         band = ri + skin
-        if (x[i, 0] - wall_lo[0] < band or wall_hi[0] - x[i, 0] < band
+        if law == 0 and (x[i, 0] - wall_lo[0] < band or wall_hi[0] - x[i, 0] < band
                 or x[i, 1] - wall_lo[1] < band or wall_hi[1] - x[i, 1] < band
                 or x[i, 2] - wall_lo[2] < band or wall_hi[2] - x[i, 2] < band):
             for ax in range(3):
@@ -418,7 +759,7 @@ def _integrate_chunk(c, x, v, w, rad, inv_m, inv_i, x_ref, f, t, hf, ht, cb, hof
 
 @njit(cache=True, fastmath=True, parallel=True)
 def integrate(x, v, w, rad, inv_m, inv_i, x_ref, f, t, hf, ht, cb, hoff, whist, wall_lo, wall_hi,
-              wall_on, wall_force, g, k, gn, kt, gt, mu_w, dt, skin, max_disp2):
+              wall_on, wall_force, g, k, gn, kt, gt, mu_w, dt, skin, max_disp2, law, lawp):
     """Add the halos, walls and gravity to the forces, advance one step (symplectic Euler) and
     clear the force arrays for the next step.
 
@@ -429,7 +770,7 @@ def integrate(x, v, w, rad, inv_m, inv_i, x_ref, f, t, hf, ht, cb, hoff, whist, 
     for c in prange(cb.shape[0] - 1):
         _integrate_chunk(c, x, v, w, rad, inv_m, inv_i, x_ref, f, t, hf, ht, cb, hoff, whist,
                          wall_lo, wall_hi, wall_on, wall_force, g, k, gn, kt, gt, mu_w, dt, skin,
-                         max_disp2)
+                         max_disp2, law, lawp)
 
 
 # --------------------------------------------------------------------------------------------
@@ -552,7 +893,7 @@ def _body_closest(shape, half, rot, cen, px, py, pz):
 
 @njit(cache=True, fastmath=True, inline="always")
 def _body_chunk(c, nchunks, x, v, w, rad, cand_f, bshape, bhalf, brot, bcen, bvel, bomega,
-                cand, cand_body, ncand, bhist, bforce_chunks, k, gn, kt, gt, mu, dt):
+                cand, cand_body, ncand, bhist, bforce_chunks, k, gn, kt, gt, mu, dt, law, lawp):
     """Chunk ``c`` of ``nchunks`` of :func:`body_forces` (shared by the thread team)."""
     for b in range(bshape.shape[0]):
         for q in range(6):
@@ -574,6 +915,8 @@ def _body_chunk(c, nchunks, x, v, w, rad, cand_f, bshape, bhalf, brot, bcen, bve
                 bhist[i, b, 0] = 0.0
                 bhist[i, b, 1] = 0.0
                 bhist[i, b, 2] = 0.0
+            for q in range(3, bhist.shape[2]):
+                bhist[i, b, q] = 0.0
             continue
         # body surface velocity at the contact point
         arx = qx - bcen[b, 0]
@@ -585,8 +928,16 @@ def _body_chunk(c, nchunks, x, v, w, rad, cand_f, bshape, bhalf, brot, bcen, bve
         vrx = v[i, 0] - ubx
         vry = v[i, 1] - uby
         vrz = v[i, 2] - ubz
-        fx, fy, fz, tx, ty, tz = _surface_contact(i, b, bhist, vrx, vry, vrz, nx, ny, nz, delta,
-                                                  w, rad, k, gn, kt, gt, mu, dt)
+        mrx = 0.0
+        mry = 0.0
+        mrz = 0.0
+        if law == 0:
+            fx, fy, fz, tx, ty, tz = _surface_contact(i, b, bhist, vrx, vry, vrz, nx, ny, nz,
+                                                      delta, w, rad, k, gn, kt, gt, mu, dt)
+        else:
+            fx, fy, fz, tx, ty, tz, mrx, mry, mrz = _surface_contact_law(
+                i, b, bhist, vrx, vry, vrz, nx, ny, nz, delta, w, rad, k, gn, kt, gt, mu, dt,
+                law, lawp, bomega[b, 0], bomega[b, 1], bomega[b, 2])
         cand_f[a, 0] = fx
         cand_f[a, 1] = fy
         cand_f[a, 2] = fz
@@ -597,14 +948,15 @@ def _body_chunk(c, nchunks, x, v, w, rad, cand_f, bshape, bhalf, brot, bcen, bve
         bforce_chunks[c, b, 0] -= fx
         bforce_chunks[c, b, 1] -= fy
         bforce_chunks[c, b, 2] -= fz
-        bforce_chunks[c, b, 3] -= ary * fz - arz * fy
-        bforce_chunks[c, b, 4] -= arz * fx - arx * fz
-        bforce_chunks[c, b, 5] -= arx * fy - ary * fx
+        bforce_chunks[c, b, 3] -= ary * fz - arz * fy + mrx
+        bforce_chunks[c, b, 4] -= arz * fx - arx * fz + mry
+        bforce_chunks[c, b, 5] -= arx * fy - ary * fx + mrz
 
 
 @njit(cache=True, fastmath=True, parallel=True)
 def body_forces(x, v, w, rad, cand_f, bshape, bhalf, brot, bcen, bvel, bomega,
-                cand, cand_body, ncand, bhist, bforce_chunks, k, gn, kt, gt, mu, dt, nchunks):
+                cand, cand_body, ncand, bhist, bforce_chunks, k, gn, kt, gt, mu, dt, nchunks, law,
+                lawp):
     """Contacts between particles and rigid bodies, in one parallel pass.
 
     ``cand[:ncand]`` / ``cand_body[:ncand]`` list the (particle, body) pairs that may touch
@@ -616,7 +968,7 @@ def body_forces(x, v, w, rad, cand_f, bshape, bhalf, brot, bcen, bvel, bomega,
     """
     for c in prange(nchunks):
         _body_chunk(c, nchunks, x, v, w, rad, cand_f, bshape, bhalf, brot, bcen, bvel, bomega,
-                    cand, cand_body, ncand, bhist, bforce_chunks, k, gn, kt, gt, mu, dt)
+                    cand, cand_body, ncand, bhist, bforce_chunks, k, gn, kt, gt, mu, dt, law, lawp)
 
 
 @njit(cache=True)
@@ -766,30 +1118,29 @@ def transfer_history(order, inv_order, nstart, pj, hist, old_nstart, old_pj, old
     """Carry each pair's tangential spring from the old list to the new one.
 
     ``order[new] = old`` and ``inv_order[old] = new``. A pair (i, j) owned by i in the new list
-    was owned by i or by j in the old one; in the second case the spring changes sign.
+    was owned by i or by j in the old one; in the second case the spring changes sign (so does
+    epsd's rolling spring, columns 3-5: it is the torque on the owner).
     """
     n = nstart.shape[0] - 1
+    nq = min(hist.shape[1], old_hist.shape[1])
     for i in prange(n):
         oi = order[i]
         for e in range(nstart[i], nstart[i + 1]):
             oj = order[pj[e]]
-            hist[e, 0] = 0.0
-            hist[e, 1] = 0.0
-            hist[e, 2] = 0.0
+            for q in range(nq):
+                hist[e, q] = 0.0
             found = False
             for eo in range(old_nstart[oi], old_nstart[oi + 1]):
                 if old_pj[eo] == oj:
-                    hist[e, 0] = old_hist[eo, 0]
-                    hist[e, 1] = old_hist[eo, 1]
-                    hist[e, 2] = old_hist[eo, 2]
+                    for q in range(nq):
+                        hist[e, q] = old_hist[eo, q]
                     found = True
                     break
             if not found:
                 for eo in range(old_nstart[oj], old_nstart[oj + 1]):
                     if old_pj[eo] == oi:
-                        hist[e, 0] = -old_hist[eo, 0]
-                        hist[e, 1] = -old_hist[eo, 1]
-                        hist[e, 2] = -old_hist[eo, 2]
+                        for q in range(nq):
+                            hist[e, q] = -old_hist[eo, q]
                         break
 
 
@@ -889,7 +1240,7 @@ def advance(nsteps, x, v, w, rad, inv_m, inv_i, x_ref, pi, pj, hist, f, t, hf, h
             scratch_in, scratch_out, whist, wall_lo, wall_hi, wall_on, wall_force, wall_force_sum,
             bshape, bhalf, brot, bcen, bvel, bomega, bfree, bmass, breach, bdisp,
             cand, cand_body, ncand, cand_f, bhist, bforce_chunks, bforce, bforce_sum, btrace,
-            g, k, gn, kt, gt, mu_pp, mu_pb, mu_pw, dt, skin, max_disp2):
+            g, k, gn, kt, gt, mu_pp, mu_pb, mu_pw, dt, skin, max_disp2, law, lawp):
     """Run up to ``nsteps`` steps; stop early when a list must be rebuilt.
 
     Returns (steps_done, reason): reason 0 = all steps done, 1 = a particle moved more than
@@ -902,16 +1253,17 @@ def advance(nsteps, x, v, w, rad, inv_m, inv_i, x_ref, pi, pj, hist, f, t, hf, h
     nbc = bforce_chunks.shape[0]
     for step in range(nsteps):
         pair_forces(x, v, w, rad, pi, pj, hist, f, t, hf, ht, cb, eb, hoff, k, gn, kt, gt, mu_pp, dt,
-                    scratch_in, scratch_out)
+                    scratch_in, scratch_out, law, lawp)
         if nbody > 0:
             body_forces(x, v, w, rad, cand_f, bshape, bhalf, brot, bcen, bvel, bomega,
                         cand, cand_body, ncand, bhist, bforce_chunks, k, gn, kt, gt, mu_pb, dt,
-                        nbc)
+                        nbc, law, lawp)
             add_body_forces(f, t, cand, cand_f, ncand)
             move_bodies(step, bforce_chunks, bforce, bforce_sum, btrace, bfree, bmass, bvel, bcen,
                         brot, bomega, breach, bdisp, g, dt)
         integrate(x, v, w, rad, inv_m, inv_i, x_ref, f, t, hf, ht, cb, hoff, whist, wall_lo,
-                  wall_hi, wall_on, wall_force, g, k, gn, kt, gt, mu_pw, dt, skin, max_disp2)
+                  wall_hi, wall_on, wall_force, g, k, gn, kt, gt, mu_pw, dt, skin, max_disp2, law,
+                  lawp)
         add_wall_forces(wall_force, wall_force_sum)
         reason = stop_reason(max_disp2, bdisp, skin)
         if reason:

@@ -11,13 +11,29 @@ Contact law (every contact: particle-particle, particle-wall, particle-body)::
     k_t = kt_ratio * 1.5*k        (tangent stiffness ratio, Mindlin-like)
     G_t = Gt_ratio * G_n
 
-``xi`` is the tangential spring (history) integrated over the contact's life.
+``xi`` is the tangential spring (history) integrated over the contact's life. That is
+``tangential = "history"`` (CONTRACT §9's default). The variants a run may choose (CONTRACT §9)::
+
+    tangential = "sliding":  F_t = -mu*F_n * tanh(|v_t|/v_s) * v_t/|v_t|      (the seed group's
+        F_s = mu F_n, opposite the slip; v_s = max(slip_v0, mu F_n dt/m_t) so that the
+        regularised law never reverses a slip in one step: m_t the pair's tangential mass)
+    rolling = "cdt":  M_r = -mu_r R* F_n * tanh(|w_r|/w_s) * w_r/|w_r|       (LIGGGHTS
+        rolling_friction cdt, constant directional torque; w_s = max(roll_w0, M_max dt/I_r))
+    rolling = "epsd": dM_r = -k_r w_r dt, |M_r| <= mu_r R* F_n, k_r = 2.25 k_n mu_r^2 R*^2
+        (LIGGGHTS rolling_friction epsd2: elastic-plastic spring, no viscous part;
+        k_n = 1.5 k sqrt(delta) the normal tangent stiffness)
+
+``w_r`` is the relative rotation rate with its normal component removed (w_i - w_j for a
+pair, w_i - omega_body at a body, w_i at a wall), ``R* = r_i r_j/(r_i + r_j)`` (``r_i`` at
+walls and bodies); the rolling torque acts on i, its reaction on j (or the body).
 """
 from __future__ import annotations
 
 import dataclasses
 import math
 from dataclasses import dataclass
+
+import numpy as np
 
 from sandswim_core.config import load_preset
 from sandswim_core.errors import ConfigError, UserError
@@ -28,6 +44,10 @@ DEFAULT_PRESET = "dem-plastic-6mm"
 #: "time step a fraction (<= 0.2) of the contact time"); beyond it the explicit scheme misses
 #: the contact peak and, with damping, can blow up.
 MAX_DT_FRACTION = 0.2
+
+#: Tangential laws and rolling-resistance laws (CONTRACT §9); the first is the default.
+TANGENTIAL_LAWS = ("history", "sliding")
+ROLLING_LAWS = ("none", "cdt", "epsd")
 
 
 class UnstableTimeStep(UserError):
@@ -51,6 +71,11 @@ class DemParams:
         skin: neighbour-list skin (m).
         gravity: gravitational acceleration magnitude (m/s^2), acting along -z.
         container: (x, y) size of the box (m); floor at z = 0, open top.
+        tangential: tangential law, "history" (spring, Coulomb-limited) or "sliding" (mu F_n).
+        rolling: rolling resistance, "none", "cdt" or "epsd" (module docstring).
+        mu_r: rolling-resistance coefficient (dimensionless; every contact).
+        slip_v0: regularisation speed of the sliding law (m/s).
+        roll_w0: regularisation rate of the cdt law (rad/s).
     """
 
     diameter: float = 0.00587
@@ -68,6 +93,11 @@ class DemParams:
     gravity: float = 9.81
     container: tuple[float, float] = (0.18, 0.18)
     name: str = "custom"
+    tangential: str = "history"
+    rolling: str = "none"
+    mu_r: float = 0.0
+    slip_v0: float = 1.0e-3
+    roll_w0: float = 0.1
 
     # ---------------------------------------------------------------- construction
     @classmethod
@@ -102,10 +132,54 @@ class DemParams:
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise ConfigError(f"DEM parameter {name} = {v!r}: must be >= 0")
+        if self.tangential not in TANGENTIAL_LAWS:
+            raise ConfigError(f"DEM tangential law {self.tangential!r}: unknown "
+                              f"(one of {', '.join(TANGENTIAL_LAWS)})")
+        if self.rolling not in ROLLING_LAWS:
+            raise ConfigError(f"DEM rolling law {self.rolling!r}: unknown "
+                              f"(one of {', '.join(ROLLING_LAWS)})")
+        if not (math.isfinite(self.mu_r) and 0.0 <= self.mu_r <= 1.0):
+            raise ConfigError(f"DEM parameter mu_r = {self.mu_r!r}: must be between 0 and 1")
+        for name in ("slip_v0", "roll_w0"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ConfigError(f"DEM parameter {name} = {v!r}: must be a positive number")
         if not self.size_ratios or min(self.size_ratios) <= 0:
             raise ConfigError(f"DEM parameter size_ratios = {self.size_ratios!r}: must be positive factors")
 
     # ---------------------------------------------------------------- derived quantities
+    @property
+    def law_code(self) -> int:
+        """Kernel code of the contact law: 0 = CONTRACT §9's law (history, no rolling), which
+        runs the original kernels; otherwise tangential index + 2 * rolling index."""
+        return TANGENTIAL_LAWS.index(self.tangential) + 2 * ROLLING_LAWS.index(self.rolling)
+
+    @property
+    def law_params(self):
+        """Float parameters of the law kernels: [slip_v0, roll_w0, mu_r, density]."""
+        return np.array([self.slip_v0, self.roll_w0, self.mu_r, self.density])
+
+    @property
+    def law(self) -> dict:
+        """The contact law, for result files (every DEM result names the law it used)."""
+        return {"tangential": self.tangential, "rolling": self.rolling, "mu_r": self.mu_r,
+                "mu_pp": self.mu_pp, "mu_pb": self.mu_pb, "mu_pw": self.mu_pw,
+                "k": self.k, "G_n": self.G_n}
+
+    @property
+    def law_name(self) -> str:
+        """Short name of the law, e.g. ``history`` or ``sliding+cdt(0.1)``."""
+        name = self.tangential
+        if self.rolling != "none":
+            name += f"+{self.rolling}({self.mu_r:g})"
+        return name
+
+    @property
+    def history_width(self) -> int:
+        """Floats of contact history per contact: the tangential spring (3), plus the rolling
+        spring (3) for epsd."""
+        return 6 if self.rolling == "epsd" else 3
+
     @property
     def kt(self) -> float:
         """Tangential stiffness coefficient (N/m^1.5): F_t,spring = -kt*sqrt(delta)*xi."""
@@ -137,9 +211,14 @@ class DemParams:
         MAX_DT_FRACTION of the contact time at ``v_impact`` (m/s)."""
         dt = self.dt if dt is None else dt
         tc = self.contact_time(v_impact)
-        if not (dt > 0 and dt <= MAX_DT_FRACTION * tc):
+        # the epsd rolling spring oscillates sqrt(5.6) mu_r times as fast as the normal
+        # contact at a wall (k_r / I = 2.25 k_n mu_r^2 r^2 / (0.4 m r^2)): shorten the limit
+        roll = max(1.0, math.sqrt(5.625) * self.mu_r) if self.rolling == "epsd" else 1.0
+        limit = MAX_DT_FRACTION * tc / roll
+        if not (dt > 0 and dt <= limit):
+            extra = f" / {roll:.3g} (epsd rolling spring)" if roll > 1.0 else ""
             raise UnstableTimeStep(
                 f"time step {dt:.3g} s is too long: the Hertz contact time at {v_impact:g} m/s is "
-                f"{tc:.3g} s (k = {self.k:.3g} N/m^1.5), so dt must be <= {MAX_DT_FRACTION:g} x that "
-                f"= {MAX_DT_FRACTION * tc:.3g} s")
+                f"{tc:.3g} s (k = {self.k:.3g} N/m^1.5), so dt must be <= {MAX_DT_FRACTION:g} x that"
+                f"{extra} = {limit:.3g} s")
         return dt

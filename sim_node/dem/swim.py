@@ -87,12 +87,16 @@ MODEL_VERSION = 2
 #: Contact constants a run may change on a prepared bed (``dem: {params: {mu_pb: 0.4}}`` in
 #: the run config), for sensitivity runs. A bed settled under another ``k`` has other overlaps:
 #: for a different stiffness, prepare a bed with it.
-CONTACT_OVERRIDES = ("k", "G_n", "mu_pp", "mu_pb", "mu_pw", "kt_ratio", "Gt_ratio")
+CONTACT_OVERRIDES = ("k", "G_n", "mu_pp", "mu_pb", "mu_pw", "kt_ratio", "Gt_ratio", "mu_r",
+                     "slip_v0", "roll_w0", "tangential", "rolling")
+#: the contact-law choices among them (names, not numbers; CONTRACT §9)
+LAW_CHOICES = ("tangential", "rolling")
 
 
-def contact_overrides(dem_cfg: dict) -> dict[str, float]:
-    """The ``params`` of the run config's ``dem`` section, checked: names, numbers and ranges
-    (UserError names the key), before any bed is loaded."""
+def contact_overrides(dem_cfg: dict) -> dict[str, float | str]:
+    """The ``params`` of the run config's ``dem`` section, checked: names, numbers, law names,
+    ranges and the time step's stability under them (UserError names the key), before any bed
+    is loaded."""
     raw = dem_cfg.get("params") or {}
     if not isinstance(raw, dict):
         raise UserError(f"dem.params = {raw!r}: must be a mapping such as {{mu_pb: 0.4}}")
@@ -101,11 +105,14 @@ def contact_overrides(dem_cfg: dict) -> dict[str, float]:
         if key not in CONTACT_OVERRIDES:
             raise UserError(f"dem.params.{key}: not a contact parameter a run can change "
                             f"(one of {', '.join(CONTACT_OVERRIDES)})")
+        if key in LAW_CHOICES:
+            out[key] = str(value)
+            continue
         try:
             out[key] = float(value)
         except (TypeError, ValueError):
             raise UserError(f"dem.params.{key} = {value!r}: must be a number") from None
-    DemParams().replace(**out)  # ranges
+    DemParams().replace(**out).check_time_step()  # ranges, law names, stable time step
     return out
 
 

@@ -155,7 +155,8 @@ def advance(tid, nthreads, nsteps, sync, x, v, w, rad, inv_m, inv_i, x_ref, pi, 
             hf, ht, cb, eb, hoff, scratch_in, scratch_out, whist, wall_lo, wall_hi, wall_on,
             wall_force, wall_force_sum, bshape, bhalf, brot, bcen, bvel, bomega, bfree, bmass,
             breach, bdisp, cand, cand_body, ncand, cand_f, bhist, bforce_chunks, bforce,
-            bforce_sum, btrace, g, k, gn, kt, gt, mu_pp, mu_pb, mu_pw, dt, skin, max_disp2):
+            bforce_sum, btrace, g, k, gn, kt, gt, mu_pp, mu_pb, mu_pw, dt, skin, max_disp2, law,
+            lawp):
     """Thread ``tid``'s part of up to ``nsteps`` steps; every thread of the team calls it with
     the same arguments, which are those of :func:`.kernels.advance`, and so are the result
     (steps_done, reason) and the numbers.
@@ -173,11 +174,11 @@ def advance(tid, nthreads, nsteps, sync, x, v, w, rad, inv_m, inv_i, x_ref, pi, 
     for step in range(nsteps):
         for c in range(c0, c1):
             K._pair_chunk(c, x, v, w, rad, pi, pj, hist, f, t, hf, ht, cb, eb, hoff, k, gn, kt,
-                          gt, mu_pp, dt, scratch_in, scratch_out)
+                          gt, mu_pp, dt, scratch_in, scratch_out, law, lawp)
         if nbody > 0:
             K._body_chunk(tid, nthreads, x, v, w, rad, cand_f, bshape, bhalf, brot, bcen, bvel,
                           bomega, cand, cand_body, ncand, bhist, bforce_chunks, k, gn, kt, gt,
-                          mu_pb, dt)
+                          mu_pb, dt, law, lawp)
         sense = barrier(sync, nthreads, sense)  # every force and halo is in
         if nbody > 0:
             if tid == 0:
@@ -188,7 +189,7 @@ def advance(tid, nthreads, nsteps, sync, x, v, w, rad, inv_m, inv_i, x_ref, pi, 
         for c in range(c0, c1):
             K._integrate_chunk(c, x, v, w, rad, inv_m, inv_i, x_ref, f, t, hf, ht, cb, hoff,
                                whist, wall_lo, wall_hi, wall_on, wall_force, g, k, gn, kt, gt,
-                               mu_pw, dt, skin, max_disp2)
+                               mu_pw, dt, skin, max_disp2, law, lawp)
         sense = barrier(sync, nthreads, sense)  # every particle has moved
         # wall_force, max_disp2 and bdisp stay put until every thread has passed the next
         # barrier, and every thread reads the same values: they all stop at the same step

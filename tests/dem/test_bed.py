@@ -56,9 +56,10 @@ def test_vertical_stress_grows_as_rho_g_phi_depth(settled_bed):
     assert s.wall_force[:, 4].sum() == pytest.approx(weight, rel=0.02)
 
 
-def _slump(mu: float) -> float:
-    """Granular column collapse in a slot: the slope (deg) of the heap it leaves."""
-    p = DemParams(mu_pp=mu, mu_pw=mu)
+def _slump(mu: float, **law) -> float:
+    """Granular column collapse in a slot: the slope (deg) of the heap it leaves (``law``:
+    contact-law fields of DemParams, e.g. rolling="cdt", mu_r=0.2)."""
+    p = DemParams(mu_pp=mu, mu_pw=mu).replace(**law)
     a = 0.0064
     nx, ny, nz = 6, 2, 14
     gx, gy, gz = np.meshgrid(np.arange(nx), np.arange(ny), np.arange(nz), indexing="ij")
@@ -78,3 +79,11 @@ def test_heap_slope_rises_with_friction():
     high = _slump(0.6)
     assert 0.5 < low < 25.0, low
     assert high > low + 5.0, (low, high)
+
+
+def test_heap_slope_rises_with_rolling_resistance():
+    """The same collapse at mu 0.3: spheres that resist rolling (cdt, mu_r 0.2) leave a
+    steeper heap than free-rolling ones."""
+    free = _slump(0.3)
+    resisting = _slump(0.3, rolling="cdt", mu_r=0.2)
+    assert resisting > free + 4.0, (free, resisting)

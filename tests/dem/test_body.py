@@ -30,7 +30,7 @@ def test_newton_third_law_on_a_segment():
     cand_f = np.zeros_like(s.cand_f)
     K.body_forces(s.x, s.v, s.w, s.rad, cand_f, s.bshape, s.bhalf, s.brot, s.bcen, s.bvel,
                   s.bomega, s.cand, s.cand_body, s.ncand, s.bhist.copy(), s.bforce_chunks, p.k, p.G_n, p.kt,
-                  p.G_t, p.mu_pb, p.dt, s.bforce_chunks.shape[0])
+                  p.G_t, p.mu_pb, p.dt, s.bforce_chunks.shape[0], p.law_code, p.law_params)
     f_i = np.zeros_like(s.x)
     t_i = np.zeros_like(s.x)
     K.add_body_forces(f_i, t_i, s.cand, cand_f, s.ncand)
