@@ -36,7 +36,8 @@ def main(argv=None) -> int:
                     help="pour a bed with this sphere and wall friction (looser packing for higher "
                          "values), then level, settle and restore the preset's friction")
     ap.add_argument("--dem-param", action="append", default=[], metavar="NAME=VALUE",
-                    help="contact constant for the drag runs (repeatable), e.g. mu_pp=0.3")
+                    help="contact constant or law for the drag runs (repeatable), e.g. mu_pp=0.3, "
+                         "rolling=cdt, mu_r=0.1, tangential=sliding")
     ap.add_argument("--frozen-rotation", action="store_true", help="spheres cannot rotate")
     ap.add_argument("--guard", type=float, default=0.0343, help="guard block length, m")
     ap.add_argument("--out", required=True, help="JSON file to write")
@@ -68,6 +69,7 @@ def main(argv=None) -> int:
     alone = drag_test(bed, 90.0, guard=0.0, **kw)
     result = {
         "bed": args.bed, "pour_mu": args.pour_mu, "dem_params": overrides,
+        "dem_law": bed.params.law_name, "dem_law_params": bed.params.law,
         "frozen_rotation": args.frozen_rotation, "guard_m": args.guard,
         "packing_fraction": packing_fraction(bed, *INTERIOR),
         "f_par_0_N_per_m": along.f_par, "f_perp_90_N_per_m": broad.f_perp,

@@ -38,10 +38,10 @@ def main(argv=None) -> int:
                          "priority on a busy host: every DEM step waits for all threads at its "
                          "barriers, and a thread that is scheduled rarely then stalls the others")
     ap.add_argument("--dem-param", action="append", default=[], metavar="NAME=VALUE",
-                    help="change a contact constant of the prepared bed for this swim, e.g. "
-                         "mu_pb=0.5 (repeatable; one of k, G_n, mu_pp, mu_pb, mu_pw, kt_ratio, "
-                         "Gt_ratio; a new k wants a bed prepared with it). The bed can be shared "
-                         "between runs: --bed")
+                    help="change a contact constant or the contact law of the prepared bed for "
+                         "this swim, e.g. mu_pb=0.5, rolling=cdt, mu_r=0.1 (repeatable; names as "
+                         "sim_node.dem.swim.CONTACT_OVERRIDES; a new k wants a bed prepared with "
+                         "it). The bed can be shared between runs: --bed")
     ap.add_argument("--bed", default=None,
                     help="prepared bed to use (default OUT/bed.npz, made there if missing)")
     ap.add_argument("--prepare-only", action="store_true",
@@ -55,6 +55,7 @@ def main(argv=None) -> int:
 
     from sandswim_core.config import default_config
     from sandswim_core.errors import UserError
+    from sim_node.dem import DemParams
     from sim_node.dem.swim import parse_overrides, prepare_robot_bed
     from sim_node.runs import run_wave
 
@@ -91,6 +92,7 @@ def main(argv=None) -> int:
     result = {
         "robot_scale": s, "box_m": box, "bed_depth_m": args.depth, "frequency_hz": args.frequency,
         "cycles": args.cycles, "dem_params": overrides,
+        "dem_law": DemParams().replace(**overrides).law_name,
         "dem": {"eta": m.eta, "speed_m_s": m.speed, "wavelength_m": m.wavelength,
                 "amplitude_ratio": m.amplitude_ratio, "torque_peak_Nm": m.torque_peak,
                 "wall_s": dem_s, "bed_prep_wall_s": prep_s},

@@ -53,15 +53,22 @@ def _dem_args(p: argparse.ArgumentParser) -> None:
                         "the lattice; --particles is then ignored")
     p.add_argument("--save", metavar="BED.npz", default=None,
                    help="save the settled bed (reload with sim_node.dem.DemSystem.load)")
+    p.add_argument("--dem-param", action="append", default=[], metavar="NAME=VALUE",
+                   help="contact law or constant for the run, e.g. rolling=cdt, mu_r=0.1, "
+                        "tangential=sliding (repeatable; the standard bed of CONTRACT §9 is the "
+                        "default law: compare variants on one saved --bed)")
     p.add_argument("--json", action="store_true",
-                   help="print one JSON object: particles, steps, wall_s, particle_steps_per_s, threads")
+                   help="print one JSON object: particles, steps, wall_s, particle_steps_per_s, "
+                        "threads, dem_law")
 
 
 def _dem_run(args) -> int:
     import numba
 
     from sim_node.dem import DemSystem, standard_bed
+    from sim_node.dem.swim import parse_overrides
 
+    overrides = parse_overrides(args.dem_param)  # checked before any work
     if args.threads:
         if args.threads > numba.config.NUMBA_NUM_THREADS:
             from sandswim_core.errors import UserError
@@ -73,6 +80,8 @@ def _dem_run(args) -> int:
         x, rad, params = standard_bed(args.particles, seed=args.seed)
         system = DemSystem(x, rad, params, threads=args.threads)
     system.persistent_threads = args.threading == "team"
+    if overrides:
+        system.params = system.params.replace(**overrides)
     show = not args.json
     system.run(20, desc="compile")  # JIT warm-up (cached after the first run), not timed
     t0 = time.perf_counter()
@@ -87,7 +96,7 @@ def _dem_run(args) -> int:
     result = {
         "particles": system.n, "steps": args.steps, "wall_s": round(wall, 6),
         "particle_steps_per_s": system.n * args.steps / wall, "threads": system.threads,
-        "threading": args.threading, "settle_steps": args.settle_steps, "settle_wall_s": round(settle_s, 3),
+        "threading": args.threading, "dem_law": system.params.law_name, "settle_steps": args.settle_steps, "settle_wall_s": round(settle_s, 3),
         "rebuilds_timed": system.rebuilds - rebuilds0,
         "bed_height_m": round(system.surface_height(), 5),
         "load_average": round(os.getloadavg()[0], 2),
@@ -98,7 +107,7 @@ def _dem_run(args) -> int:
         print(json.dumps(result))
     else:
         print(f"{result['particles']} spheres, {args.steps} steps in {wall:.2f} s on "
-              f"{result['threads']} thread(s) ({args.threading}): {result['particle_steps_per_s']:.3g} particle-steps/s "
+              f"{result['threads']} thread(s) ({args.threading}, law {result['dem_law']}): {result['particle_steps_per_s']:.3g} particle-steps/s "
               f"(settling {args.settle_steps} steps took {settle_s:.1f} s; bed height "
               f"{result['bed_height_m'] * 1000:.1f} mm; {result['rebuilds_timed']} list rebuilds while timed)")
     return 0

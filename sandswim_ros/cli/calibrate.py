@@ -59,9 +59,10 @@ tens of minutes on 2 cores; --save-bed keeps it for the next run).""")
                    help="guard block length at each end, m (default %(default)s, half a segment; "
                         "0: the block alone, end faces included)")
     d.add_argument("--dem-param", action="append", default=[], metavar="NAME=VALUE",
-                   help="change a contact constant for the drag runs, e.g. mu_pb=0.5 (repeatable; "
-                        "one of k, G_n, mu_pp, mu_pb, mu_pw, kt_ratio, Gt_ratio; the bed is "
-                        "poured with the preset's values)")
+                   help="change a contact constant or the contact law for the drag runs, e.g. "
+                        "mu_pb=0.5, tangential=sliding, rolling=cdt, mu_r=0.1 (repeatable; "
+                        "one of k, G_n, mu_pp, mu_pb, mu_pw, kt_ratio, Gt_ratio, mu_r, slip_v0, "
+                        "roll_w0, tangential, rolling; the bed is poured with the preset's values)")
     d.add_argument("--bed", metavar="BED.npz", default=None, help="levelled bed (default: pour one)")
     d.add_argument("--save-bed", metavar="BED.npz", default=None, help="save the poured bed here")
     d.add_argument("--out", required=True, metavar="DIR", help="output directory")
@@ -91,7 +92,8 @@ def run_impact(args) -> int:
         k=params.k, G_n=params.G_n), max_evaluations=args.evaluations, progress=True)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    (out / "fit.json").write_text(json.dumps(fit.__dict__, indent=2))
+    (out / "fit.json").write_text(json.dumps({**fit.__dict__, "dem_law": bed.params.law_name},
+                                             indent=2))
     preset = {k: v for k, v in yaml.safe_load(
         (Path(__file__).resolve().parents[2] / "sandswim_core" / "presets" / f"{args.preset}.yaml"
          ).read_text()).items()}
@@ -156,14 +158,15 @@ def run_drag(args) -> int:
         {"points": [pt.__dict__ for pt in points], "fit": fit, "speed": args.speed,
          "depth": args.depth, "guard": args.guard, "alone_broadside": alone.__dict__,
          "alone_broadside_force_n": broadside_n, "seed_broadside_force_n": SEED_BROADSIDE_N,
-         "rft_swim_eta": eta, "lengthwise_to_broadside": ratio, "dem_params": overrides},
+         "rft_swim_eta": eta, "lengthwise_to_broadside": ratio, "dem_params": overrides,
+         "dem_law": bed.params.law_name, "dem_law_params": bed.params.law},
         indent=2))
     _write_drag_preset(out / "dem-calibrated.yaml", fit, args)
     _plot_drag(out / "drag_fit.png", points, fit)
     print(f"C_S = {fit['C_S']:.3g} N/m, C_F = {fit['C_F']:.3g} N/m, C_L = {fit['C_L']:.3g} N/m, "
           f"cot_gamma0 = {fit['cot_gamma0']:.3g} (lengthwise / broadside {ratio:.2f}); one block alone broadside {broadside_n:.3g} N "
           f"(seed {SEED_BROADSIDE_N:g} N); the 7-segment robot in RFT with this fit swims at eta "
-          f"{eta:.3g}; wrote {out}/")
+          f"{eta:.3g}; contact law {bed.params.law_name}; wrote {out}/")
     return 0
 
 

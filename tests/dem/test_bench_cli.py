@@ -28,3 +28,17 @@ def test_bench_dem_refuses_bad_sizes_clearly():
     r = subprocess.run([SANDSWIM, "bench", "dem", "--particles", "0", "--json"],
                        capture_output=True, text=True, timeout=120)
     assert r.returncode == 2 and "Traceback" not in r.stderr and "particles" in r.stderr
+
+
+def test_bench_dem_names_the_contact_law_and_refuses_unknown_ones():
+    r = subprocess.run([SANDSWIM, "bench", "dem", "--particles", "400", "--steps", "40",
+                        "--settle-steps", "40", "--threads", "1", "--json",
+                        "--dem-param", "tangential=sliding", "--dem-param", "rolling=epsd",
+                        "--dem-param", "mu_r=0.1"],
+                       capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert json.loads(r.stdout.strip().splitlines()[-1])["dem_law"] == "sliding+epsd(0.1)"
+    bad = subprocess.run([SANDSWIM, "bench", "dem", "--dem-param", "rolling=spring", "--json"],
+                         capture_output=True, text=True, timeout=120)
+    assert bad.returncode == 2 and "Traceback" not in bad.stderr
+    assert "rolling law 'spring': unknown" in bad.stderr and len(bad.stderr.strip().splitlines()) == 1

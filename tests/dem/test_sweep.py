@@ -7,6 +7,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 SANDSWIM = [str(Path(sys.executable).with_name("sandswim"))]
 
 
@@ -33,3 +35,22 @@ def test_sweep_bad_value_is_one_line_error(tmp_path):
                                    "--out", str(tmp_path / "x")],
                        capture_output=True, text=True, timeout=120)
     assert r.returncode == 2 and "segments" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_segments_sweep_holds_the_amplitude_ratio():
+    """--param segments keeps A/lambda (beta0 solved per N): a 15-segment body swims forward
+    at the 7-segment body's A/lambda. Holding beta0 instead (--hold beta0) bends it too
+    little per length, and it swims backwards (eta -0.19: the defect this guards against)."""
+    from controller.shape import amplitude_ratio
+    from sandswim_core.config import load_config
+    from sandswim_ros.cli.sweep import configure, run_one
+
+    base = load_config(None)
+    ratio = amplitude_ratio(base.wave.amplitude, base.wave.motors, base.wave.periods)
+    held = configure(base, "segments", 15)
+    assert held.wave.motors == 14
+    assert amplitude_ratio(held.wave.amplitude, 14, held.wave.periods) == pytest.approx(ratio, abs=1e-6)
+    yaml = base.to_yaml()
+    assert configure(base, "segments", 15, hold="beta0").wave.amplitude == base.wave.amplitude
+    ahead = run_one(yaml, "segments", 15, "rft", 1)
+    assert ahead["eta"] > 0.2 and ahead["beta0"] == held.wave.amplitude < base.wave.amplitude
