@@ -27,6 +27,18 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 INTERIOR = ((0.05, 0.05, 0.02), (0.25, 0.19, 0.08))  # m: packing-fraction box in the drag bed
+#: cot gamma_0 of the 7-angle fit of the default law on the default bed (docs/dem.md): the
+#: two-angle probes take it as given to predict an eta (the 7-angle fit has C_L = 0)
+COT_GAMMA0_DEFAULT = 2.85
+
+
+def two_angle_law(f_par_0: float, f_perp_90: float, cot_g0: float = COT_GAMMA0_DEFAULT) -> dict:
+    """RFT coefficients through the guarded drag at 0 and 90 deg with ``cot_g0`` given and
+    C_L = 0 (CONTRACT §6's law: F_par(0) = C_F, F_perp(90) = C_S sin(atan(cot_g0)) + C_F)."""
+    import math
+    cf = max(f_par_0, 0.0)
+    cs = max(f_perp_90 - cf, 0.0) / math.sin(math.atan(cot_g0))
+    return {"C_S": cs, "C_F": cf, "C_L": 0.0, "cot_gamma0": cot_g0, "rms": float("nan")}
 
 
 def main(argv=None) -> int:
@@ -40,14 +52,30 @@ def main(argv=None) -> int:
                          "rolling=cdt, mu_r=0.1, tangential=sliding")
     ap.add_argument("--frozen-rotation", action="store_true", help="spheres cannot rotate")
     ap.add_argument("--guard", type=float, default=0.0343, help="guard block length, m")
+    ap.add_argument("--angles", default="0,90", metavar="A1,A2,...",
+                    help="guarded drag angles, deg (must include 0 and 90; with 3 or more the "
+                         "RFT law is fitted and the eta it predicts for the robot reported)")
+    ap.add_argument("--travel", type=float, default=0.05,
+                    help="drag distance, m (forces averaged over its second half)")
+    ap.add_argument("--threads", type=int, default=None, help="numba threads (default: all)")
     ap.add_argument("--out", required=True, help="JSON file to write")
     args = ap.parse_args(argv)
     if not args.bed and args.pour_mu is None:
         ap.error("give --bed or --pour-mu")
+    try:
+        angles = sorted({float(a) for a in args.angles.split(",")})
+    except ValueError:
+        ap.error(f"--angles {args.angles!r}: comma-separated numbers, e.g. 0,30,60,90")
+    if angles[0] != 0.0 or angles[-1] != 90.0:
+        ap.error(f"--angles {args.angles!r}: must include 0 and 90")
 
+    if args.threads:
+        import os
+        os.environ["NUMBA_NUM_THREADS"] = str(args.threads)  # before numba is imported
     from sandswim_core.errors import UserError
     from sim_node.dem import DemParams, DemSystem, packing_fraction
-    from sim_node.dem.drag import SEGMENT_SIZE, drag_test, lengthwise_to_broadside, pour_drag_bed
+    from sim_node.dem.drag import (SEGMENT_SIZE, drag_test, fit_rft, lengthwise_to_broadside,
+                                   pour_drag_bed, swim_eta)
     from sim_node.model import medium_from_preset
     from sim_node.dem.swim import parse_overrides
 
@@ -63,10 +91,11 @@ def main(argv=None) -> int:
         bed.params = bed.params.replace(mu_pp=nominal.mu_pp, mu_pw=nominal.mu_pw)
         bed.run(2000, progress=True, desc="settle, preset friction")
     bed.params = bed.params.replace(**overrides)
-    kw = dict(speed=0.25, depth=0.04, travel=0.05, frozen_rotation=args.frozen_rotation)
-    along = drag_test(bed, 0.0, guard=args.guard, **kw)
-    broad = drag_test(bed, 90.0, guard=args.guard, **kw)
+    kw = dict(speed=0.25, depth=0.04, travel=args.travel, frozen_rotation=args.frozen_rotation)
+    points = [drag_test(bed, a, guard=args.guard, **kw) for a in angles]
+    along, broad = points[0], points[-1]
     alone = drag_test(bed, 90.0, guard=0.0, **kw)
+    fit = fit_rft(points) if len(points) >= 3 else two_angle_law(along.f_par, broad.f_perp)
     result = {
         "bed": args.bed, "pour_mu": args.pour_mu, "dem_params": overrides,
         "dem_law": bed.params.law_name, "dem_law_params": bed.params.law,
@@ -75,6 +104,10 @@ def main(argv=None) -> int:
         "f_par_0_N_per_m": along.f_par, "f_perp_90_N_per_m": broad.f_perp,
         "ratio": along.f_par / broad.f_perp,
         "alone_broadside_N": alone.f_perp * SEGMENT_SIZE[0],
+        "points": [pt.__dict__ for pt in points],
+        "fit": fit, "fit_kind": "least squares" if len(points) >= 3 else
+        f"two angles, cot_gamma0 = {COT_GAMMA0_DEFAULT} given", "rft_swim_eta": swim_eta(fit),
+        "fit_ratio": lengthwise_to_broadside(fit["C_S"], fit["C_F"], fit["C_L"], fit["cot_gamma0"]),
         "reference_law_ratio": lengthwise_to_broadside(*medium_from_preset("plastic-6mm-reference").as_array()),
     }
     Path(args.out).write_text(json.dumps(result, indent=2))

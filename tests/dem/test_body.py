@@ -25,22 +25,28 @@ def test_newton_third_law_on_a_segment():
     """Every body-particle contact puts equal and opposite forces on the body and the particle;
     the body's torque about its centre equals the moment of the particles' reactions."""
     s = _bed_with_block()
-    p = s.params
     s.run(200)  # the segment ploughs into the bed
-    cand_f = np.zeros_like(s.cand_f)
-    K.body_forces(s.x, s.v, s.w, s.rad, cand_f, s.bshape, s.bhalf, s.brot, s.bcen, s.bvel,
-                  s.bomega, s.cand, s.cand_body, s.ncand, s.bhist.copy(), s.bforce_chunks, p.k, p.G_n, p.kt,
-                  p.G_t, p.mu_pb, p.dt, s.bforce_chunks.shape[0], p.law_code, p.law_params)
-    f_i = np.zeros_like(s.x)
-    t_i = np.zeros_like(s.x)
-    K.add_body_forces(f_i, t_i, s.cand, cand_f, s.ncand)
-    body = s.bforce_chunks.sum(0)[0]
-    on_particles = f_i.sum(0)
-    assert np.abs(body[:3]).max() > 0.05  # N: really in contact
-    np.testing.assert_allclose(body[:3], -on_particles, rtol=1e-10, atol=1e-12)
-    # angular momentum balance about the body centre: sum (x_i - c) x F_i + T_i = -T_body
-    moment = np.cross(s.x - s.bcen[0], f_i).sum(0) + t_i.sum(0)
-    np.testing.assert_allclose(body[3:], -moment, rtol=1e-8, atol=1e-10)
+    # the default law, and the variants (their rolling torque has its reaction on the body)
+    for p in (s.params, s.params.replace(tangential="sliding", rolling="cdt", mu_r=0.3),
+              s.params.replace(rolling="epsd", mu_r=0.3)):
+        cand_f = np.zeros_like(s.cand_f)
+        bhist = np.zeros(s.bhist.shape[:2] + (p.history_width,))
+        bhist[..., :3] = s.bhist[..., :3]
+        bhist[..., 3:] = 1e-6  # an epsd spring already loaded (clipped to the plastic limit)
+        K.body_forces(s.x, s.v, s.w, s.rad, cand_f, s.bshape, s.bhalf, s.brot, s.bcen, s.bvel,
+                      s.bomega, s.cand, s.cand_body, s.ncand, bhist, s.bforce_chunks, p.k,
+                      p.G_n, p.kt, p.G_t, p.mu_pb, p.dt, s.bforce_chunks.shape[0], p.law_code,
+                      p.law_params)
+        f_i = np.zeros_like(s.x)
+        t_i = np.zeros_like(s.x)
+        K.add_body_forces(f_i, t_i, s.cand, cand_f, s.ncand)
+        body = s.bforce_chunks.sum(0)[0]
+        on_particles = f_i.sum(0)
+        assert np.abs(body[:3]).max() > 0.05  # N: really in contact
+        np.testing.assert_allclose(body[:3], -on_particles, rtol=1e-10, atol=1e-12)
+        # angular momentum balance about the body centre: sum (x_i - c) x F_i + T_i = -T_body
+        moment = np.cross(s.x - s.bcen[0], f_i).sum(0) + t_i.sum(0)
+        np.testing.assert_allclose(body[3:], -moment, rtol=1e-8, atol=1e-10)
 
 
 def test_free_ball_impact_conserves_momentum():

@@ -132,3 +132,28 @@ def test_epsd_history_is_carried_and_dropped_with_the_law():
     s.run(10)
     assert s.whist.shape[-1] == 3
     assert math.isfinite(s.x[0, 0])
+
+
+@pytest.mark.parametrize("law", [dict(tangential="sliding", rolling="cdt", mu_r=0.3),
+                                 dict(rolling="epsd", mu_r=0.3)])
+def test_variant_pair_contact_conserves_momentum_and_angular_momentum(law):
+    """An offset impact of two spinning spheres: the rolling torque on one is minus that on the
+    other, so linear and angular momentum stay as they were; the rolling resistance slows the
+    relative spin."""
+    from .test_contact import D, _collide
+
+    p = DemParams(gravity=0.0, dt=2e-6, mu_pp=0.5).replace(**law)
+    spin = np.array([[0.0, 0.0, 200.0], [0.0, 0.0, -200.0]])
+    s, p0, steps = _collide(1.0, p, offset_y=0.4 * D, spin=spin)
+    assert steps > 10
+    np.testing.assert_allclose((s.mass[:, None] * s.v).sum(0), p0, atol=1e-15)
+    x0 = np.array([[0.05, 0.05, 0.05], [0.05 + D + 0.2e-3, 0.05 + 0.4 * D, 0.05]])
+    v0 = np.array([[0.5, 0, 0], [-0.5, 0, 0]])
+    inertia = 1.0 / s.inv_i
+    L0 = np.cross(x0, s.mass[:, None] * v0).sum(0) + (inertia[:, None] * spin).sum(0)
+    L1 = np.cross(s.x, s.mass[:, None] * s.v).sum(0) + (inertia[:, None] * s.w).sum(0)
+    np.testing.assert_allclose(L1, L0, atol=1e-9 * np.abs(L0).max())
+    free = DemParams(gravity=0.0, dt=2e-6, mu_pp=0.5).replace(
+        tangential=law.get("tangential", "history"))
+    s_free, _, _ = _collide(1.0, free, offset_y=0.4 * D, spin=spin)
+    assert abs(s.w[0, 2] - s.w[1, 2]) < abs(s_free.w[0, 2] - s_free.w[1, 2])
