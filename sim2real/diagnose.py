@@ -34,6 +34,7 @@ from .locate import (Location, compare_runs, excess, locate,
                      mismatch_threshold)
 from .recording import Recording, RecordingError
 from .replay import POST_EFFECTS, Replayer
+from .selection import finalize_selection
 
 log = logging.getLogger(__name__)
 
@@ -80,6 +81,7 @@ class Diagnosis:
             "before": [c.to_dict() for c in self.before],
             "after": [c.to_dict() for c in self.after],
             "located_observables": [d.to_dict() for d in self.location.ranked[:20]],
+            "calibration": getattr(self.selected, "calibration", {}) if self.selected else {},
             "candidates": [{**c.candidate_dict(), "ci": _ci(c), "undetermined": c.undetermined,
                             "heldout_excess_after": self._excess(c.heldout_error_after),
                             "heldout_excess_before": self._excess(c.heldout_error_before)}
@@ -190,6 +192,13 @@ def diagnose(recordings: Sequence[Recording], library: Sequence[Candidate] | Non
                             math.log(problem.n_obs) <= BIC_MIN:
                         selected = comp
                 ranked = sorted(fits.values(), key=lambda f: f.heldout_error_after)
+        # --- calibrated intervals, parsimony, discovery (sim2real.selection, .discovery) ---
+        t_sel = time.perf_counter()
+        tell("intervals")
+        selected = finalize_selection(problem, selected, fits, cands, before, notes,
+                                      lambda f: _passes(f, noise)[1], workers)
+        calib_s = time.perf_counter() - t_sel
+        # --- end of calibrated intervals ---
     finally:
         problem.replayer.close()
     t_fit = time.perf_counter()
@@ -209,7 +218,7 @@ def diagnose(recordings: Sequence[Recording], library: Sequence[Candidate] | Non
     dx.timings = {"compare_s": t_cmp - t0, "fit_s": t_fit - t_cmp,
                   "total_s": time.perf_counter() - t0, "simulations": problem.replayer.n_sims,
                   "cached_runs": problem.replayer.n_shared, "workers": workers,
-                  "simulation_s": problem.replayer.sim_wall_s}
+                  "simulation_s": problem.replayer.sim_wall_s, "intervals_s": calib_s}
     log.info("diagnosis: %s in %.1f s (%d simulations)", dx.report_dict()["selected"],
              dx.timings["total_s"], problem.replayer.n_sims)
     return dx

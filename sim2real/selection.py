@@ -1,0 +1,177 @@
+"""Calibrated intervals and parsimony for a selected fit (used by :mod:`sim2real.diagnose`).
+
+* :func:`calibrate_fit` replaces a fit's profile intervals by the calibrated ones of
+  :mod:`sim2real.uncertainty` (and its values by the polished ones).
+* :func:`prune` keeps an effect only when its interval excludes its no-effect value, and a
+  member of a composition only when it earns its place held out: the composition without it
+  (the other members at the composition's values) must be at least ``1 / EARN_RATIO`` worse in
+  held-out rms error than the composition (``EARN_RATIO`` 0.9: a 10 % cut).
+"""
+from __future__ import annotations
+
+import math
+from typing import Sequence
+
+import numpy as np
+
+from .candidates import Fit, Problem
+from .uncertainty import calibrate, contains_null, free_params_for
+
+#: A composition member must cut the held-out rms error to this fraction of the composition
+#: without it.
+EARN_RATIO = 0.9
+
+
+def spec_lookup(cands: dict):
+    """``spec_of(effect, param)`` over a candidate library (``{name: Candidate}``)."""
+    def spec_of(name: str, param: str):
+        c = cands.get(name)
+        if c is None:
+            return None
+        for s in getattr(c, "params", ()):
+            if getattr(s, "name", None) == param and param != "joint":
+                return s
+        return None
+    return spec_of
+
+
+def calibrate_fit(problem: Problem, fit: Fit, cands: dict, delay_se: Sequence[float],
+                  reference=None) -> dict:
+    """Calibrate ``fit`` in place (values, intervals, effects). Returns the calibration
+    details for details.json (empty when the linearisation failed: the profile intervals stay)."""
+    spec_of = spec_lookup(cands)
+    free = free_params_for(fit.parts, fit.effects, spec_of)
+    if not free:
+        return {}
+    prof = {}
+    for fp in free:
+        part = next(p for p in fit.parts if p["effect"] == fit.effects[fp.index].name)
+        lo, hi = part["ci"][fp.name]
+        if fp.log and (lo <= 0 or hi <= 0):
+            continue
+        prof[(fp.index, fp.name)] = 0.5 * (fp.to_u(hi) - fp.to_u(lo))
+    cal = calibrate(problem, fit.effects, free, delay_se=delay_se, reference=reference,
+                    profile_half=prof)
+    if cal is None:
+        return {}
+    fit.effects = cal.effects
+    info = {}
+    for fp in free:
+        key = (fp.index, fp.name)
+        name = fit.effects[fp.index].name
+        part = next(p for p in fit.parts if p["effect"] == name)
+        part["parameters"][fp.name] = float(cal.values[key])
+        part["ci"][fp.name] = [float(x) for x in cal.intervals[key]]
+        info[f"{name}.{fp.name}"] = {
+            "value": cal.values[key], "interval": cal.intervals[key],
+            "profile_half_u": prof.get(key), "sd_noise_u": cal.sd_noise[key],
+            "sd_delay_u": cal.sd_delay[key], "resolution_bias_u": cal.bias[key],
+            "log_coordinate": fp.log}
+    fit.calibration = info
+    return info
+
+
+def null_members(fit: Fit, cands: dict) -> list[str]:
+    """Effects of ``fit`` whose every free parameter's interval contains its no-effect value."""
+    spec_of = spec_lookup(cands)
+    out = []
+    for p in fit.parts:
+        specs = [(k, spec_of(p["effect"], k)) for k in p["parameters"] if k != "joint"]
+        specs = [(k, s) for k, s in specs if s is not None and s.neutral is not None]
+        if specs and all(contains_null(p["ci"][k], s.neutral) for k, s in specs):
+            out.append(p["effect"])
+    return out
+
+
+def without(problem: Problem, fit: Fit, name: str) -> float:
+    """Held-out-like rms error (m) of ``fit`` with effect ``name`` removed (the others at the
+    fit's values; their values came from all runs, so this flatters the reduced model)."""
+    fx = [e for e in fit.effects if e.name != name]
+    ev = problem.evaluate(fx)
+    return float(math.sqrt(np.mean(ev.ms))) if ev.ok else math.inf
+
+
+def prune(problem: Problem, fit: Fit, cands: dict, notes: list) -> list[str]:
+    """Members of a composition ``fit`` that do not earn their place (held out, or whose
+    interval contains the null value), worst first; [] for a single effect or a sound pair."""
+    names = [p["effect"] for p in fit.parts]
+    if len(names) < 2:
+        return []
+    drop = []
+    for name in null_members(fit, cands):
+        notes.append(f"{name} dropped from {fit.name}: its 95 % interval contains the "
+                     f"no-effect value")
+        drop.append(name)
+    for name in names:
+        if name in drop:
+            continue
+        err = without(problem, fit, name)
+        if fit.heldout_error_after > EARN_RATIO * err:
+            notes.append(f"{name} dropped from {fit.name}: without it the rms error is "
+                         f"{err * 1000:.2f} mm against {fit.heldout_error_after * 1000:.2f} mm "
+                         f"held out with it (does not earn its place)")
+            drop.append(name)
+    return drop
+
+
+def _single(problem: Problem, fits: dict, cands: dict, pair: Fit, name: str) -> Fit | None:
+    """The single-effect fit of ``name``, refitted around its value in ``pair``."""
+    cand = cands.get(name)
+    if cand is None:
+        return fits.get(name)
+    part = next(p for p in pair.parts if p["effect"] == name)
+    try:
+        if hasattr(cand, "spec") and not hasattr(cand, "n_joints"):
+            f = cand.fit(problem, around=float(part["parameters"][cand.spec.name]))
+        else:
+            f = cand.fit(problem)
+    except (ValueError, FloatingPointError, np.linalg.LinAlgError):
+        return fits.get(name)
+    f = cand.score(problem, f)
+    old = fits.get(name)
+    return f if old is None or f.heldout_error_after <= old.heldout_error_after else old
+
+
+def finalize_selection(problem: Problem, selected: Fit | None, fits: dict, cands: dict,
+                       before: Sequence, notes: list, passes, workers: int = 1) -> Fit | None:
+    """Prune a composition to the members that earn their place, calibrate the intervals of
+    the selection, and drop a single effect whose interval contains its no-effect value.
+    ``passes(fit)``: the diagnosis' selection test; ``before``: the nominal comparisons (their
+    ``delay_se``)."""
+    if selected is None:
+        return None
+    from .replay import Replayer  # noqa: PLC0415
+    from .uncertainty import REFERENCE_DT  # noqa: PLC0415
+
+    reference = Replayer(problem.recordings, dt=REFERENCE_DT, physics=problem.replayer.physics)
+    delay_se = [float(getattr(c, "delay_se", 0.0)) for c in before]
+    try:
+        reference.set_workers(min(workers, problem.n_runs))
+        reference.prefetch((i, selected.effects) for i in range(problem.n_runs)
+                           if not any(e.name in ("command_latency", "camera_scale")
+                                      for e in selected.effects))
+        for _ in range(2):
+            if len(selected.parts) < 2:
+                break
+            calibrate_fit(problem, selected, cands, delay_se, reference)
+            drop = prune(problem, selected, cands, notes)
+            if not drop:
+                return selected
+            keep = [p["effect"] for p in selected.parts if p["effect"] not in drop]
+            if len(keep) != 1:
+                return None
+            single = _single(problem, fits, cands, selected, keep[0])
+            if single is None or not passes(single):
+                notes.append(f"{keep[0]} alone does not explain the mismatch")
+                return None
+            fits[single.name] = single
+            selected = single
+        calibrate_fit(problem, selected, cands, delay_se, reference)
+        nulls = null_members(selected, cands)
+        if nulls:
+            notes.append(f"{', '.join(nulls)} not selected: its 95 % interval contains the "
+                         f"no-effect value")
+            return None
+        return selected
+    finally:
+        reference.close()
