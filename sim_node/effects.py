@@ -79,6 +79,33 @@ EFFECTS: dict[str, EffectSpec] = {s.name: s for s in [
                "servo torque limit (N m): a joint yields where the medium needs more"),
 ]}
 
+# --------------------------------------------------------------------------------------------
+# Generic correction terms for the diagnosis' discovery (sim2real.discovery; issue 15). Not
+# CONTRACT §8 effects: general one-joint, time-varying and external-load terms the diagnosis
+# fits when no library effect explains a mismatch. Kept in this separate block so that they
+# move into the per-effect registry (one class per effect) as a unit.
+# --------------------------------------------------------------------------------------------
+DISCOVERY_EFFECTS: dict[str, EffectSpec] = {s.name: s for s in [
+    EffectSpec("joint_gain", {"joint": Param("", 1, 199, None, integer=True,
+                                             doc="joint number 1..N, head to tail"),
+                              "gain": Param("", 0.0, 3.0)}, "gain",
+               "servo `joint` (1..N) turns gain times the commanded angle (about its neutral)"),
+    EffectSpec("joint_lag", {"joint": Param("", 1, 199, None, integer=True,
+                                            doc="joint number 1..N, head to tail"),
+                             "delay": Param("s", 0.0, 0.5)}, "delay",
+               "servo `joint` (1..N) acts on its commands delay (s) late"),
+    EffectSpec("body_force", {"fx": Param("N", -5.0, 5.0, 0.0), "fy": Param("N", -5.0, 5.0, 0.0)},
+               "fy", "constant external force (fx, fy) N in the container frame on the tail "
+               "segment (where the tether acts)"),
+    EffectSpec("friction_drift", {"rate": Param("1/s", -0.5, 2.0)}, "rate",
+               "body-particle friction C_F times (1 + rate t): the medium changes during a run"),
+    EffectSpec("speed_drift", {"rate": Param("1/s", -0.25, 1.0)}, "rate",
+               "servo speed limit times (1 + rate t): the servos slow (or recover) during a run"),
+]}
+EFFECTS.update(DISCOVERY_EFFECTS)
+#: Simulator step (s) between updates of a drifting parameter.
+DRIFT_CHUNK_S = 0.05
+
 
 @dataclass(frozen=True)
 class Effect:
@@ -186,6 +213,12 @@ class EffectSet:
     camera_scale: float = 1.0
     camera_center: tuple[float, float] = CAMERA_GROUND_POINT
     torque_limit: float = math.inf          # N m
+    # generic correction terms (DISCOVERY_EFFECTS)
+    gains: tuple[tuple[int, float], ...] = ()     # (joint 1..N, gain)
+    lags: tuple[tuple[int, float], ...] = ()      # (joint 1..N, s)
+    body_force: tuple[float, float] = (0.0, 0.0)  # N, container frame, at the tether point
+    friction_drift: float = 0.0             # 1/s
+    speed_drift: float = 0.0                # 1/s
 
 
 def apply_effects(effects: Iterable[Effect] | None, n_joints: int) -> EffectSet:
@@ -193,6 +226,7 @@ def apply_effects(effects: Iterable[Effect] | None, n_joints: int) -> EffectSet:
     once per joint); a joint number beyond ``n_joints`` is refused."""
     kw: dict = {}
     offsets: dict[int, float] = {}
+    per_joint: dict[str, dict[int, float]] = {"joint_gain": {}, "joint_lag": {}}
     seen: set[str] = set()
     for e in effects or ():
         if not isinstance(e, Effect):
@@ -206,6 +240,15 @@ def apply_effects(effects: Iterable[Effect] | None, n_joints: int) -> EffectSet:
             if j in offsets:
                 raise EffectError(f"effect joint_offset for joint {j} given twice")
             offsets[j] = float(p["offset"])
+            continue
+        if e.name in per_joint:
+            j = int(p["joint"])
+            if j > n_joints:
+                raise EffectError(f"effect {e.name}: joint = {j} but the robot has "
+                                  f"{n_joints} joints (1..{n_joints})")
+            if j in per_joint[e.name]:
+                raise EffectError(f"effect {e.name} for joint {j} given twice")
+            per_joint[e.name][j] = float(p["gain" if e.name == "joint_gain" else "delay"])
             continue
         if e.name in seen:
             raise EffectError(f"effect {e.name} given twice")
@@ -225,6 +268,14 @@ def apply_effects(effects: Iterable[Effect] | None, n_joints: int) -> EffectSet:
             kw["camera_center"] = (p["center_x"], p["center_y"])
         elif e.name == "torque_limit":
             kw["torque_limit"] = p["max_torque"]
+        elif e.name == "body_force":
+            kw["body_force"] = (float(p["fx"]), float(p["fy"]))
+        elif e.name == "friction_drift":
+            kw["friction_drift"] = p["rate"]
+        elif e.name == "speed_drift":
+            kw["speed_drift"] = p["rate"]
         else:  # pragma: no cover - EFFECTS and this table are kept in step by the tests
             raise _unknown_effect(e.name)
-    return EffectSet(offsets=tuple(sorted(offsets.items())), **kw)
+    return EffectSet(offsets=tuple(sorted(offsets.items())),
+                     gains=tuple(sorted(per_joint["joint_gain"].items())),
+                     lags=tuple(sorted(per_joint["joint_lag"].items())), **kw)

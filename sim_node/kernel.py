@@ -700,7 +700,7 @@ def _limit_torques(x, resid, n, motor_joint, torque_limit, torques, rates, h, px
 
 @njit(cache=True)
 def run(state_t, servo, joint, pose, twist, cmd_t, cmd, t_end, dt, tau, vmax, backlash,
-        torque_limit, tether, ext_seg, ext_s, seg_len, gl_s, gl_w, motor_joint, coeffs, eps,
+        torque_limit, ext_wx, ext_wy, ext_seg, ext_s, seg_len, gl_s, gl_w, motor_joint, coeffs, eps,
         out_t, out_joint, out_pose, out_torque, out_rate, out_resid, stats, limit_state):
     """Integrate from ``state_t[0]`` to ``t_end`` (s) in steps of ``dt``.
 
@@ -709,8 +709,8 @@ def run(state_t, servo, joint, pose, twist, cmd_t, cmd, t_end, dt, tau, vmax, ba
     the container frame, ``twist`` (3 + N,) last solution (warm start). Commands: ``cmd`` (K, N)
     held from ``cmd_t[k]`` to ``cmd_t[k+1]`` (before ``cmd_t[0]`` the servos hold).
     Physics: servo ``tau`` (s), ``vmax`` (rad/s), gear ``backlash`` width (rad), motor
-    ``torque_limit`` (N m, inf = none), ``tether`` pull (N) towards world -x applied at
-    (``ext_seg``, ``ext_s``).
+    ``torque_limit`` (N m, inf = none), an external force (``ext_wx``, ``ext_wy``) N in the
+    container (world) frame applied at (``ext_seg``, ``ext_s``) (the tether pulls towards -x).
     Outputs at times ``out_t`` (in (start, t_end]) are linearly interpolated between steps:
     joint angles, head pose, motor torques (N m) and joint rates of the step; ``out_resid``
     gets the balance residual; ``stats`` (5,) int64 counts trial evaluations, balance solves,
@@ -760,10 +760,11 @@ def run(state_t, servo, joint, pose, twist, cmd_t, cmd, t_end, dt, tau, vmax, ba
             phi[j] = 0.5 * (joint[i] + new_joint[i])
             rates[j] = (new_joint[i] - joint[i]) / h_step
         h, px, py = chain_geometry(phi, seg_len)
-        # tether pull along world -x, seen in the head frame at mid-step
+        # external force (world frame), seen in the head frame at mid-step
         th_mid = pose[2] + 0.5 * twist[2] * h_step
-        efx = -tether * math.cos(th_mid)
-        efy = tether * math.sin(th_mid)
+        c_mid, s_mid = math.cos(th_mid), math.sin(th_mid)
+        efx = ext_wx * c_mid + ext_wy * s_mid
+        efy = -ext_wx * s_mid + ext_wy * c_mid
         # predictor: within a frame the twist changes smoothly (extrapolate); when a new
         # command starts, the joint rates jump: the balance is homogeneous of degree one in
         # the rates, so scale the last twist by the change of the rates' size instead

@@ -28,7 +28,7 @@ from sandswim_core.constants import FRAME_PERIOD_S
 from sandswim_core.errors import ConfigError, UserError
 
 from . import kernel
-from .effects import Effect, EffectSet, apply_effects
+from .effects import DRIFT_CHUNK_S, Effect, EffectSet, apply_effects
 from .model import DEFAULT_BODY_ELEMENTS, Body, RFTMedium, body_from_config, medium_from_preset
 
 #: Integration step (s): 5 per servo frame. Against a 0.5 ms step: eta within 0.01 %, torque
@@ -183,8 +183,15 @@ class Simulator:
 
     def effective_commands(self, commands_t: np.ndarray, commands: np.ndarray):
         """The commands as the servos see them: delayed by the latency, offsets added."""
-        return (np.asarray(commands_t, float) + self.fx.delay,
-                np.asarray(commands, float) + self.offsets)
+        ct = np.asarray(commands_t, float)
+        cm = np.asarray(commands, float)
+        if self.fx.gains:
+            cm = cm.copy()
+            for j, g in self.fx.gains:
+                cm[:, j - 1] *= g
+        if self.fx.lags:
+            ct, cm = _lagged_commands(ct, cm, self.fx.lags)
+        return ct + self.fx.delay, cm + self.offsets
 
     def advance(self, t_end: float, commands_t: np.ndarray, commands: np.ndarray,
                 out_t: np.ndarray) -> dict[str, np.ndarray]:
@@ -204,14 +211,32 @@ class Simulator:
         o_torque = np.zeros((k, n))
         o_rate = np.zeros((k, n))
         o_res = np.zeros(k)
-        kernel.run(self.t, self.servo, self.joint, self.head_pose, self.twist,
-                   np.ascontiguousarray(cmd_t), np.ascontiguousarray(cmd), float(t_end),
-                   self.dt, self.tau, self.max_speed, self.fx.backlash, self.fx.torque_limit,
-                   self.fx.tether, self.ext_seg, self.ext_s, self.body.seg_len, self.body.gl_s,
-                   self.body.gl_w,
-                   self.body.motor_joint, self._coeffs, kernel.EPS_REL,
-                   out_t, o_joint, o_pose, o_torque, o_rate, o_res, self.stats,
-                   self.limit_state)
+        # external force in the container frame at the tether point: the tether's pull
+        # towards -x plus a body_force correction term
+        ext_wx = -self.fx.tether + self.fx.body_force[0]
+        ext_wy = self.fx.body_force[1]
+        cmd_t, cmd = np.ascontiguousarray(cmd_t), np.ascontiguousarray(cmd)
+        drifting = self.fx.friction_drift != 0.0 or self.fx.speed_drift != 0.0
+        bounds = [float(t_end)]
+        if drifting:   # piecewise-constant parameters, updated every DRIFT_CHUNK_S
+            t0 = float(self.t[0])
+            n_chunks = max(1, int(math.ceil((t_end - t0) / DRIFT_CHUNK_S - 1e-9)))
+            bounds = [min(t0 + (c + 1) * DRIFT_CHUNK_S, float(t_end)) for c in range(n_chunks)]
+        for t_chunk in bounds:
+            vmax, coeffs = self.max_speed, self._coeffs
+            if drifting:
+                t_mid = 0.5 * (float(self.t[0]) + t_chunk)
+                vmax = self.max_speed * max(1.0 + self.fx.speed_drift * t_mid, 0.05)
+                coeffs = self._coeffs.copy()
+                coeffs[1] *= max(1.0 + self.fx.friction_drift * t_mid, 0.0)
+            kernel.run(self.t, self.servo, self.joint, self.head_pose, self.twist,
+                       cmd_t, cmd, t_chunk,
+                       self.dt, self.tau, vmax, self.fx.backlash, self.fx.torque_limit,
+                       ext_wx, ext_wy, self.ext_seg, self.ext_s, self.body.seg_len,
+                       self.body.gl_s, self.body.gl_w,
+                       self.body.motor_joint, coeffs, kernel.EPS_REL,
+                       out_t, o_joint, o_pose, o_torque, o_rate, o_res, self.stats,
+                       self.limit_state)
         return {"t": out_t, "joint_angle": o_joint, "joint_rate": o_rate, "head_pose": o_pose,
                 "torque": o_torque, "residual": o_res}
 
@@ -230,6 +255,21 @@ class Simulator:
             head = c + self.fx.camera_scale * (head - c)
             tail = c + self.fx.camera_scale * (tail - c)
         return head.copy(), tail.copy()
+
+
+def _lagged_commands(ct: np.ndarray, cm: np.ndarray, lags) -> tuple[np.ndarray, np.ndarray]:
+    """Commands with joint j's acting ``lag`` s late (``lags``: (joint 1..N, s)): one command
+    row at every time any joint's command changes, each joint holding its own (shifted)
+    staircase (zero before its first command, like the servos' start)."""
+    shift = np.zeros(cm.shape[1])
+    for j, lag in lags:
+        shift[j - 1] = lag
+    times = np.unique(np.concatenate([ct + d for d in np.unique(shift)]))
+    out = np.empty((times.size, cm.shape[1]))
+    for j in range(cm.shape[1]):
+        idx = np.searchsorted(ct + shift[j], times + 1e-9, side="right") - 1
+        out[:, j] = np.where(idx >= 0, cm[np.maximum(idx, 0), j], 0.0)
+    return times, out
 
 
 def held_commands(commands_t: np.ndarray, commands: np.ndarray, t: np.ndarray) -> np.ndarray:
