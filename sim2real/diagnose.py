@@ -34,7 +34,7 @@ from .locate import (Location, compare_runs, excess, locate,
                      mismatch_threshold)
 from .recording import Recording, RecordingError
 from .replay import POST_EFFECTS, Replayer
-from .selection import finalize_selection
+from .selection import finalize_selection, run_discovery
 
 log = logging.getLogger(__name__)
 
@@ -63,6 +63,10 @@ class Diagnosis:
     problem: Problem = field(repr=False, default=None)
     timings: dict = field(default_factory=dict)
     notes: list = field(default_factory=list)
+    #: CONTRACT §8 ``discovered`` entries (sim2real.discovery) and every effect of the final
+    #: model (selected library effects + discovered terms)
+    discovered: list = field(default_factory=list)
+    final_effects: list = field(default_factory=list)
 
     def report_dict(self) -> dict:
         """``report.json`` exactly as CONTRACT §8."""
@@ -70,7 +74,8 @@ class Diagnosis:
                 "located": self.location.contract_dict(),
                 "selected": self.selected.selected_dicts() if self.selected else [],
                 "candidates": [c.candidate_dict() for c in self.candidates],
-                "explanation": self.explanation}
+                "explanation": self.explanation,
+                "discovered": list(self.discovered)}
 
     def details_dict(self) -> dict:
         """Everything else (``details.json``): per-run comparisons, intervals, flags, timings."""
@@ -109,13 +114,16 @@ def _passes(fit: Fit, noise: float) -> tuple[bool, bool]:
 
 def diagnose(recordings: Sequence[Recording], library: Sequence[Candidate] | None = None,
              exclude: Sequence[str] = (), physics: str = "rft", progress=None,
-             compositions: bool = True, workers: int | None = None) -> Diagnosis:
+             compositions: bool = True, workers: int | None = None,
+             discovery: bool = True) -> Diagnosis:
     """Diagnose ``recordings`` (runs of the same robot) against the nominal model.
 
     ``library``: candidate objects (default :func:`sim2real.candidates.default_library`,
     without the names in ``exclude``); ``physics``: the simulator's "rft" or "dem";
     ``progress``: optional callable(str) told of each step (the CLI's progress bar);
-    ``workers``: simulator processes (default: the CPU cores available, at most 4)."""
+    ``workers``: simulator processes (default: the CPU cores available, at most 4);
+    ``discovery``: fit generic correction terms (:mod:`sim2real.discovery`) when the library
+    leaves a significant residual."""
     recs = list(recordings)
     if not recs:
         raise RecordingError("no recordings to diagnose")
@@ -198,27 +206,36 @@ def diagnose(recordings: Sequence[Recording], library: Sequence[Candidate] | Non
         selected = finalize_selection(problem, selected, fits, cands, before, notes,
                                       lambda f: _passes(f, noise)[1], workers)
         calib_s = time.perf_counter() - t_sel
-        # --- end of calibrated intervals ---
+        discovered, final_fx = [], list(selected.effects) if selected else []
+        if significant and discovery:
+            tell("discovery")
+            selected, discovered, final_fx = run_discovery(problem, selected, cands, before,
+                                                           notes, workers, tell)
+        discovery_s = time.perf_counter() - t_sel - calib_s
+        # --- end of calibrated intervals, parsimony, discovery ---
     finally:
         problem.replayer.close()
     t_fit = time.perf_counter()
     # final replay of the selection, every effect through the simulator
     tell("replay")
     exact = Problem(recs, problem.replayer, sigmas=problem.sigma, fast=False)
-    after = compare_runs(exact, selected.effects) if selected else before
+    after = compare_runs(exact, final_fx) if final_fx else before
     joints = []
     if selected:
         for p in selected.parts:
             if p["effect"] == "joint_offset":
                 joints.append(int(p["parameters"]["joint"]))
+    joints += [int(d["parameters"]["joint"]) for d in discovered if "joint" in d["parameters"]]
     location = locate(before, joints)
     dx = Diagnosis(recs, significant, location, selected, ranked, before, after, "",
-                   list(problem.sigma), problem, notes=notes)
+                   list(problem.sigma), problem, notes=notes, discovered=discovered,
+                   final_effects=final_fx)
     dx.explanation = explain(dx, cands)
     dx.timings = {"compare_s": t_cmp - t0, "fit_s": t_fit - t_cmp,
                   "total_s": time.perf_counter() - t0, "simulations": problem.replayer.n_sims,
                   "cached_runs": problem.replayer.n_shared, "workers": workers,
-                  "simulation_s": problem.replayer.sim_wall_s, "intervals_s": calib_s}
+                  "simulation_s": problem.replayer.sim_wall_s, "intervals_s": calib_s,
+                  "discovery_s": discovery_s}
     log.info("diagnosis: %s in %.1f s (%d simulations)", dx.report_dict()["selected"],
              dx.timings["total_s"], problem.replayer.n_sims)
     return dx
@@ -302,6 +319,8 @@ def explain(dx: Diagnosis, cands: dict) -> str:
     if max(abs(d) for d in delays) > 0.01:
         what += (f" Estimated command delay per run: "
                  f"{', '.join(f'{d * 1000:.0f} ms' for d in delays)}.")
+    if dx.discovered:
+        return what + " " + explain_discovered(dx, cands)
     if dx.selected is None:
         best = dx.candidates[0] if dx.candidates else None
         extra = ""
@@ -322,6 +341,35 @@ def explain(dx: Diagnosis, cands: dict) -> str:
            f"Physics left out of the nominal model: {physics}.")
     if fit.undetermined:
         txt += f" Not determined by these data: {', '.join(fit.undetermined)}."
+    for n in dx.notes:
+        txt += f" Note: {n}."
+    return txt
+
+
+def explain_discovered(dx: Diagnosis, cands: dict) -> str:
+    """The account when correction terms beyond the library were discovered."""
+    txt = ""
+    if dx.selected is not None:
+        physics = "; ".join(cands[p["effect"]].explanation if p["effect"] in cands
+                            else p["effect"] for p in dx.selected.parts)
+        txt += (f"Known effect selected: {dx.selected.name} ({_fmt_params(dx.selected)}); "
+                f"physics left out of the nominal model: {physics}. It leaves a significant "
+                f"residual, and beyond the library ")
+    else:
+        txt += ("No effect in the library (" + ", ".join(cands) + ") explains it on held-out "
+                "runs; beyond the library ")
+    d0, d1 = dx.discovered[0], dx.discovered[-1]
+    txt += ("the diagnosis discovered " + ("a correction term" if len(dx.discovered) == 1 else
+                                           f"{len(dx.discovered)} correction terms") + ": "
+            + "; ".join(d["description"] for d in dx.discovered)
+            + f". With them the held-out (leave-one-run-out) error goes from "
+            f"{d0['heldout_error_before'] * 1000:.2f} to {d1['heldout_error_after'] * 1000:.2f} mm"
+            f" (nominal model: {dx.candidates[0].heldout_error_before * 1000:.2f} mm)."
+            if dx.candidates else ".")
+    worst = max(dx.after, key=lambda c: c.excess)
+    if worst.significant:
+        txt += (f" A residual remains (up to {worst.excess * 1000:.1f} mm in run {worst.run}): "
+                f"part of the physics is still unexplained.")
     for n in dx.notes:
         txt += f" Note: {n}."
     return txt

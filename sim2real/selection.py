@@ -45,7 +45,8 @@ def calibrate_fit(problem: Problem, fit: Fit, cands: dict, delay_se: Sequence[fl
         return {}
     prof = {}
     for fp in free:
-        part = next(p for p in fit.parts if p["effect"] == fit.effects[fp.index].name)
+        part = next(p for p in fit.parts if p["effect"] == fit.effects[fp.index].name
+                    and fp.name in p["parameters"])
         lo, hi = part["ci"][fp.name]
         if fp.log and (lo <= 0 or hi <= 0):
             continue
@@ -59,7 +60,7 @@ def calibrate_fit(problem: Problem, fit: Fit, cands: dict, delay_se: Sequence[fl
     for fp in free:
         key = (fp.index, fp.name)
         name = fit.effects[fp.index].name
-        part = next(p for p in fit.parts if p["effect"] == name)
+        part = next(p for p in fit.parts if p["effect"] == name and fp.name in p["parameters"])
         part["parameters"][fp.name] = float(cal.values[key])
         part["ci"][fp.name] = [float(x) for x in cal.intervals[key]]
         info[f"{name}.{fp.name}"] = {
@@ -175,3 +176,154 @@ def finalize_selection(problem: Problem, selected: Fit | None, fits: dict, cands
         return selected
     finally:
         reference.close()
+
+
+class _Specs:
+    """A stand-in candidate holding parameter specs (for :func:`spec_lookup`)."""
+
+    def __init__(self, params):
+        self.params = tuple(params)
+
+
+def term_specs(terms) -> dict:
+    """``{simulator effect: _Specs}`` for discovery terms (body_force's fx and fy together)."""
+    out: dict = {}
+    for t in terms:
+        name = getattr(t, "name")
+        prev = out.get(name)
+        specs = [s for s in t.params if s.name != "joint"]
+        out[name] = _Specs((prev.params if prev else ()) + tuple(specs))
+    return out
+
+
+def _residual_left(fit_ms: np.ndarray, sigma: np.ndarray) -> bool:
+    from .locate import excess, mismatch_threshold  # noqa: PLC0415
+
+    return any(excess(float(ms), float(s)) > mismatch_threshold(float(s))
+               for ms, s in zip(fit_ms, sigma))
+
+
+def _model(problem: Problem, kept: list, lib_parts: list, nom_held: float) -> Fit:
+    """The library effects + discovered terms as one fit (effects of the last term's fit)."""
+    last = kept[-1].fit
+    return Fit("+".join([p["effect"] for p in lib_parts] + [d.term for d in kept]),
+               list(last.effects), lib_parts + [d.fit.parts[0] for d in kept], [],
+               last.chi2, last.ms_runs, last.heldout_ms_runs,
+               heldout_error_before=nom_held, heldout_error_after=last.heldout_error_after)
+
+
+def run_discovery(problem: Problem, selected: Fit | None, cands: dict, before: Sequence,
+                  notes: list, workers: int = 1, tell=lambda s: None):
+    """Discovery (:mod:`sim2real.discovery`) for a significant mismatch. Returns (selected
+    library fit or None, discovered entries for the report, all effects of the final model).
+
+    Two models are built: (A) the selected library effects, plus correction terms on top when
+    they leave a significant residual; (B) correction terms alone, from the nominal model.
+    B replaces A only when its held-out error is below ``DISCOVER_RATIO`` x A's (so a known
+    effect that explains the data is never displaced: a generic term can at best match it,
+    e.g. ``body_force`` with fx = -F is a tether drag), and in A every library effect must
+    still earn its place next to the terms."""
+    from .discovery import DISCOVER_RATIO, default_terms, describe, discover  # noqa: PLC0415
+    from .replay import Replayer  # noqa: PLC0415
+    from .uncertainty import REFERENCE_DT  # noqa: PLC0415
+
+    nom = problem.nominal()
+    nom_held = float(math.sqrt(np.mean(nom.ms)))
+    terms = default_terms(problem.recordings)
+    lib_parts = [dict(p, parameters=dict(p["parameters"]), ci=dict(p["ci"]))
+                 for p in (selected.parts if selected else [])]
+    kept_a: list = []
+    if selected is not None and _residual_left(np.asarray(selected.ms_runs), problem.sigma):
+        kept_a = discover(problem, list(selected.effects), selected.heldout_error_after,
+                          selected.chi2, terms, tell)
+    held_a = kept_a[-1].heldout_after if kept_a else \
+        (selected.heldout_error_after if selected is not None else nom_held)
+    kept_b = discover(problem, [], nom_held, float(np.sum(nom.chi2)), terms, tell)
+    use_b = bool(kept_b) and (selected is None or
+                              kept_b[-1].heldout_after <= DISCOVER_RATIO * held_a)
+    if use_b:
+        if selected is not None:
+            notes.append(f"{selected.name} not selected: correction terms beyond the library "
+                         f"explain the runs better held out "
+                         f"({kept_b[-1].heldout_after * 1000:.2f} mm against "
+                         f"{held_a * 1000:.2f} mm)")
+        selected, kept, lib_parts = None, kept_b, []
+    else:
+        kept = kept_a
+    if not kept:
+        return selected, [], list(selected.effects) if selected else []
+    full = _model(problem, kept, lib_parts, nom_held)
+    if selected is not None:
+        # a library effect must still earn its place next to the discovered terms
+        dropped = [n for n in (p["effect"] for p in lib_parts)
+                   if full.heldout_error_after > EARN_RATIO * without(problem, full, n)]
+        if dropped:
+            notes.append(f"{', '.join(dropped)} dropped: the discovered terms explain the "
+                         f"data without it")
+            keep_fx = [e for e in selected.effects if e.name not in dropped]
+            ev = problem.evaluate(keep_fx)
+            kept = discover(problem, keep_fx, float(math.sqrt(np.mean(ev.ms))),
+                            float(np.sum(ev.chi2)), terms, tell)
+            lib_parts = [p for p in lib_parts if p["effect"] not in dropped]
+            if lib_parts:
+                selected.parts = [p for p in selected.parts if p["effect"] not in dropped]
+                selected.effects = keep_fx
+                selected.name = "+".join(p["effect"] for p in selected.parts)
+            else:
+                selected = None
+            if not kept:
+                return selected, [], keep_fx
+            full = _model(problem, kept, lib_parts, nom_held)
+    specs = dict(cands)
+    specs.update(term_specs(terms))
+    reference = Replayer(problem.recordings, dt=REFERENCE_DT, physics=problem.replayer.physics)
+    delay_se = [float(getattr(c, "delay_se", 0.0)) for c in before]
+    try:
+        reference.set_workers(min(workers, problem.n_runs))
+        if not any(e.name in ("command_latency", "camera_scale") for e in full.effects):
+            reference.prefetch((i, full.effects) for i in range(problem.n_runs))
+        calibrate_fit(problem, full, specs, delay_se, reference)
+    finally:
+        reference.close()
+    n_lib = len(lib_parts)
+    if selected is not None:   # the library effects jointly calibrated with the terms
+        for p, q in zip(selected.parts, full.parts[:n_lib]):
+            p["parameters"], p["ci"] = q["parameters"], q["ci"]
+        selected.effects = [e for e in full.effects if e.name in {p["effect"] for p in
+                                                                    selected.parts}]
+    t_max = max(r.duration for r in problem.recordings)
+    entries = []
+    final_fx = list(full.effects)
+    for d, part in zip(kept, full.parts[n_lib:]):
+        eff = next(e for e in full.effects if e.name == part["effect"] and
+                   all(e.params.get(k) == v for k, v in part["parameters"].items()
+                       if k == "joint"))
+        params = {k: eff.params[k] for k in part["parameters"]} if eff.name == "body_force" \
+            else dict(eff.params)
+        ci = {k: v for k, v in part["ci"].items() if k != "joint"}
+        spec = specs[part["effect"]]
+        nulls = [k for k, v in ci.items()
+                 for sp in spec.params if sp.name == k and contains_null(v, sp.neutral)]
+        if nulls:
+            notes.append(f"discovered {d.term} left out: its 95 % interval contains the "
+                         f"no-effect value")
+            continue
+        term = "body_force" if d.term.startswith("body_force") else d.term
+        entry = d.to_dict(ci)
+        entry["term"] = term
+        entry["parameters"] = {k: (int(v) if k == "joint" else float(round(float(v), 6)))
+                               for k, v in params.items()}
+        entry["description"] = describe(term, params, ci, t_max)
+        entries.append(entry)
+    # body_force fx and fy found as two terms: one entry
+    merged: list = []
+    for e in entries:
+        prev = next((m for m in merged if m["term"] == e["term"] == "body_force"), None)
+        if prev is None:
+            merged.append(e)
+            continue
+        prev["parameters"].update(e["parameters"])
+        prev["ci"].update(e["ci"])
+        prev["heldout_error_after"] = e["heldout_error_after"]
+        prev["description"] = describe("body_force", prev["parameters"], prev["ci"], t_max)
+    return selected, merged, final_fx
