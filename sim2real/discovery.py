@@ -39,8 +39,10 @@ import numpy as np
 
 from sim_node.effects import Effect, effect
 
-from .candidates import (Candidate, EffectCandidate, Fit, ParamSpec, Problem, _hist_arrays,
-                         fit_from_history, search_1d)
+from .candidates import Candidate, EffectCandidate, JointCandidate
+from .coords import ParamSpec
+from .problem import Problem
+from .search import Fit, fit_from_history, search_1d
 
 #: A term is kept when it cuts the held-out rms error to this fraction of the model without it.
 DISCOVER_RATIO = 0.8
@@ -90,57 +92,19 @@ class TermCandidate(EffectCandidate):
         return [_merge(base, self.make(v)) for v in self.spec.grid]
 
 
-class JointTermCandidate(Candidate):
-    """A one-joint term (``joint_gain``, ``joint_lag``): every joint screened on the grid, the
-    best ``refine_joints`` refined, the best joint (all-run chi-square) kept."""
-
-    joint_specific = True
+class JointTermCandidate(JointCandidate):
+    """A one-joint term (``joint_gain``, ``joint_lag``): the library's joint-specific search
+    (every joint screened on the grid, the best refined, the joint chosen per held-out fold)."""
 
     def __init__(self, name: str, n_joints: int, spec: ParamSpec, n_refine: int = 4,
                  refine_joints: int = 2):
-        self.name = self.term = name
-        self.n_joints = n_joints
-        self.spec = spec
-        self.params = (ParamSpec("joint", "", 1, n_joints, tuple(range(1, n_joints + 1))), spec)
-        self.n_refine = n_refine
-        self.refine_joints = refine_joints
-
-    def _make(self, j: int, base: Sequence[Effect]):
-        base = list(base)
-        return lambda v: base + ([] if v == self.spec.neutral else
-                                 [effect(self.name, joint=j, **{self.spec.name: float(v)})])
+        super().__init__(n_joints, spec, "", n_refine=n_refine, refine_joints=refine_joints,
+                         name=name)
+        self.term = name
 
     def grid_effects(self, base: Sequence[Effect]) -> list[list[Effect]]:
         return [self._make(j, base)(v) for j in range(1, self.n_joints + 1)
                 for v in self.spec.grid]
-
-    def fit(self, problem: Problem, base: Sequence[Effect] = (),
-            n_refine: int | None = None) -> Fit:
-        n_refine = self.n_refine if n_refine is None else n_refine
-        mk = {j: self._make(j, base) for j in range(1, self.n_joints + 1)}
-        problem.evaluate_many([mk[j](v) for j in mk for v in self.spec.grid])
-        hists = {j: search_1d(problem, self.spec, mk[j], n_refine=0) for j in mk}
-        best = sorted(hists, key=lambda j: min(_hist_arrays(dict(hists[j]), self.spec)[1]))
-        fits = {}
-        for j in best[:self.refine_joints if n_refine else 1]:
-            if n_refine:
-                hists[j] = _continue(problem, self.spec, mk[j], hists[j], n_refine)
-            fits[j] = fit_from_history(self.name, self.spec, hists[j], problem, mk[j],
-                                       self.name, {"joint": j})
-        jb = min(fits, key=lambda j: fits[j].chi2)
-        fit = fits[jb]
-        value = fit.parts[0]["parameters"][self.spec.name]
-        fit.parts[0]["parameters"] = {"joint": jb, self.spec.name: value}
-        fit.parts[0]["ci"] = {"joint": [jb, jb], self.spec.name: fit.parts[0]["ci"][self.spec.name]}
-        fit.n_params = 2
-        return fit
-
-
-def _continue(problem, spec, make, hist, n_refine):
-    d = dict(hist)
-    spec2 = ParamSpec(spec.name, spec.unit, spec.lo, spec.hi, tuple(spec.from_u(u) for u in d),
-                      spec.neutral, spec.log, spec.prior_mean, spec.prior_sd)
-    return search_1d(problem, spec2, make, n_refine=n_refine)
 
 
 def default_terms(recordings) -> list[Candidate]:

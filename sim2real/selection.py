@@ -14,12 +14,22 @@ from typing import Sequence
 
 import numpy as np
 
-from .candidates import Fit, Problem
+from .problem import Problem
+from .search import Fit
 from .uncertainty import calibrate, contains_null, free_params_for
 
 #: A composition member must cut the held-out rms error to this fraction of the composition
 #: without it.
 EARN_RATIO = 0.9
+
+
+def _has_shortcut(effects) -> bool:
+    """Does a list of effects hold one applied to a finished run (latency, camera scale)? The
+    1 ms reference replays simulate every effect, so they are not prefetched (the prefetch
+    simulates the others only)."""
+    from sim_node.effects import model_of  # noqa: PLC0415
+
+    return any(model_of(e.name).shortcut for e in effects)
 
 
 def spec_lookup(cands: dict):
@@ -149,8 +159,7 @@ def finalize_selection(problem: Problem, selected: Fit | None, fits: dict, cands
     try:
         reference.set_workers(min(workers, problem.n_runs))
         reference.prefetch((i, selected.effects) for i in range(problem.n_runs)
-                           if not any(e.name in ("command_latency", "camera_scale")
-                                      for e in selected.effects))
+                           if not _has_shortcut(selected.effects))
         for _ in range(2):
             if len(selected.parts) < 2:
                 break
@@ -280,7 +289,7 @@ def run_discovery(problem: Problem, selected: Fit | None, cands: dict, before: S
     delay_se = [float(getattr(c, "delay_se", 0.0)) for c in before]
     try:
         reference.set_workers(min(workers, problem.n_runs))
-        if not any(e.name in ("command_latency", "camera_scale") for e in full.effects):
+        if not _has_shortcut(full.effects):
             reference.prefetch((i, full.effects) for i in range(problem.n_runs))
         calibrate_fit(problem, full, specs, delay_se, reference)
     finally:

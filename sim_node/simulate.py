@@ -28,7 +28,7 @@ from sandswim_core.constants import FRAME_PERIOD_S
 from sandswim_core.errors import ConfigError, UserError
 
 from . import kernel
-from .effects import DRIFT_CHUNK_S, Effect, EffectSet, apply_effects
+from .effects import DRIFT_CHUNK_S, Effect, Knobs, apply_effects
 from .model import DEFAULT_BODY_ELEMENTS, Body, RFTMedium, body_from_config, medium_from_preset
 
 #: Integration step (s): 5 per servo frame. Against a 0.5 ms step: eta within 0.01 %, torque
@@ -137,18 +137,18 @@ class Simulator:
             raise ConfigError(f"dt = {dt!r}: must be in [1e-05, {FRAME_PERIOD_S}] s")
         self.cfg = cfg
         self.effects = list(effects or [])
-        self.fx: EffectSet = apply_effects(self.effects, cfg.wave.motors)
+        #: the physics as the effects leave it (sim_node.effects.Knobs)
+        self.knobs: Knobs = apply_effects(self.effects, cfg.wave.motors, Knobs.from_config(cfg))
         self.body = body_from_config(cfg, body_elements)
         base = medium or medium_from_preset(cfg.medium.preset, cfg.robot.depth, cfg.robot.height)
-        self.medium = RFTMedium(base.C_S, base.C_F * self.fx.friction_scale, base.C_L,
+        self.medium = RFTMedium(base.C_S, base.C_F * self.knobs.friction_scale, base.C_L,
                                 base.cot_gamma0, base.name)
         self.dt = float(dt)
-        self.tau = float(cfg.servo.time_constant)
-        self.max_speed = float(self.fx.max_speed if self.fx.max_speed is not None
-                               else cfg.servo.max_speed)
+        self.tau = float(self.knobs.time_constant)
+        self.max_speed = float(self.knobs.max_speed)
         n = self.body.n_motors
         self.offsets = np.zeros(n)
-        for j, off in self.fx.offsets:
+        for j, off in self.knobs.offsets.items():
             self.offsets[j - 1] = off
         self.ext_seg, self.ext_s = _tether_point(self.body)
         self._coeffs = self.medium.as_array()
@@ -185,13 +185,13 @@ class Simulator:
         """The commands as the servos see them: delayed by the latency, offsets added."""
         ct = np.asarray(commands_t, float)
         cm = np.asarray(commands, float)
-        if self.fx.gains:
+        if self.knobs.gains:
             cm = cm.copy()
-            for j, g in self.fx.gains:
+            for j, g in self.knobs.gains.items():
                 cm[:, j - 1] *= g
-        if self.fx.lags:
-            ct, cm = _lagged_commands(ct, cm, self.fx.lags)
-        return ct + self.fx.delay, cm + self.offsets
+        if self.knobs.lags:
+            ct, cm = _lagged_commands(ct, cm, self.knobs.lags)
+        return ct + self.knobs.delay, cm + self.offsets
 
     def advance(self, t_end: float, commands_t: np.ndarray, commands: np.ndarray,
                 out_t: np.ndarray) -> dict[str, np.ndarray]:
@@ -213,10 +213,10 @@ class Simulator:
         o_res = np.zeros(k)
         # external force in the container frame at the tether point: the tether's pull
         # towards -x plus a body_force correction term
-        ext_wx = -self.fx.tether + self.fx.body_force[0]
-        ext_wy = self.fx.body_force[1]
+        ext_wx = -self.knobs.tether + self.knobs.body_force[0]
+        ext_wy = self.knobs.body_force[1]
         cmd_t, cmd = np.ascontiguousarray(cmd_t), np.ascontiguousarray(cmd)
-        drifting = self.fx.friction_drift != 0.0 or self.fx.speed_drift != 0.0
+        drifting = self.knobs.friction_drift != 0.0 or self.knobs.speed_drift != 0.0
         bounds = [float(t_end)]
         if drifting:   # piecewise-constant parameters, updated every DRIFT_CHUNK_S
             t0 = float(self.t[0])
@@ -226,12 +226,12 @@ class Simulator:
             vmax, coeffs = self.max_speed, self._coeffs
             if drifting:
                 t_mid = 0.5 * (float(self.t[0]) + t_chunk)
-                vmax = self.max_speed * max(1.0 + self.fx.speed_drift * t_mid, 0.05)
+                vmax = self.max_speed * max(1.0 + self.knobs.speed_drift * t_mid, 0.05)
                 coeffs = self._coeffs.copy()
-                coeffs[1] *= max(1.0 + self.fx.friction_drift * t_mid, 0.0)
+                coeffs[1] *= max(1.0 + self.knobs.friction_drift * t_mid, 0.0)
             kernel.run(self.t, self.servo, self.joint, self.head_pose, self.twist,
                        cmd_t, cmd, t_chunk,
-                       self.dt, self.tau, vmax, self.fx.backlash, self.fx.torque_limit,
+                       self.dt, self.tau, vmax, self.knobs.backlash, self.knobs.torque_limit,
                        ext_wx, ext_wy, self.ext_seg, self.ext_s, self.body.seg_len,
                        self.body.gl_s, self.body.gl_w,
                        self.body.motor_joint, coeffs, kernel.EPS_REL,
@@ -248,21 +248,17 @@ class Simulator:
 
     def markers(self, seg_pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Head and tail marker ground points (T, 2) as the camera measures them."""
-        head = seg_pose[:, 0, :2]
-        tail = seg_pose[:, -1, :2]
-        if self.fx.camera_scale != 1.0:
-            c = np.asarray(self.fx.camera_center)
-            head = c + self.fx.camera_scale * (head - c)
-            tail = c + self.fx.camera_scale * (tail - c)
+        head = self.knobs.measure(seg_pose[:, 0, :2])
+        tail = self.knobs.measure(seg_pose[:, -1, :2])
         return head.copy(), tail.copy()
 
 
 def _lagged_commands(ct: np.ndarray, cm: np.ndarray, lags) -> tuple[np.ndarray, np.ndarray]:
-    """Commands with joint j's acting ``lag`` s late (``lags``: (joint 1..N, s)): one command
+    """Commands with joint j's acting ``lag`` s late (``lags``: {joint 1..N: s}): one command
     row at every time any joint's command changes, each joint holding its own (shifted)
     staircase (zero before its first command, like the servos' start)."""
     shift = np.zeros(cm.shape[1])
-    for j, lag in lags:
+    for j, lag in lags.items():
         shift[j - 1] = lag
     times = np.unique(np.concatenate([ct + d for d in np.unique(shift)]))
     out = np.empty((times.size, cm.shape[1]))
