@@ -74,7 +74,7 @@ class TermCandidate(EffectCandidate):
     the effects underneath; ``effect_name`` is the simulator effect, ``name`` the term)."""
 
     def __init__(self, name: str, effect_name: str, spec: ParamSpec, fixed: dict | None = None,
-                 n_refine: int = 4):
+                 n_refine: int = 8):
         super().__init__(effect_name, spec, "", fixed=fixed, n_refine=n_refine)
         self.term = name
 

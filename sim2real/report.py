@@ -52,8 +52,8 @@ def _replays(dx: Diagnosis):
     out = []
     for i, rec in enumerate(dx.recordings):
         nom = residual(rec, pb.replayer.predict(i, [], fast=False))
-        fit = residual(rec, pb.replayer.predict(i, dx.selected.effects, fast=False)) \
-            if dx.selected else None
+        fx = dx.final_effects or (dx.selected.effects if dx.selected else [])
+        fit = residual(rec, pb.replayer.predict(i, fx, fast=False)) if fx else None
         out.append((rec, nom, fit))
     return out
 
@@ -165,15 +165,41 @@ def _html(dx: Diagnosis, plots: dict[str, Path]) -> str:
                   for d in dx.location.ranked[:15])
     imgs = "".join(f'<h3>{esc(k)}</h3><img src="{esc(p.name)}" alt="{esc(k)}">'
                    for k, p in plots.items())
+    kinds = []
+    if r["selected"]:
+        kinds.append("known effect: " + ", ".join(s["effect"] for s in r["selected"]))
+    if r.get("discovered"):
+        kinds.append("discovered: " + ", ".join(d["term"] for d in r["discovered"]))
     verdict = ("no significant mismatch" if not r["significant_mismatch"] else
-               ("selected: " + ", ".join(s["effect"] for s in r["selected"])) if r["selected"]
-               else "significant mismatch, unexplained by the library")
+               "; ".join(kinds) if kinds else "significant mismatch, unexplained")
+    sel_rows = "".join(
+        f"<tr><td>{esc(s['effect'])}</td><td>{esc(_params_text(s['parameters']))}</td>"
+        f"<td>{esc(_ci_text(s['ci']))}</td></tr>" for s in r["selected"])
+    disc_rows = "".join(
+        f"<tr><td>{esc(d['term'])}</td><td>{esc(_params_text(d['parameters']))}</td>"
+        f"<td>{esc(_ci_text(d['ci']))}</td><td>{d['heldout_error_before'] * 1000:.2f}</td>"
+        f"<td>{d['heldout_error_after'] * 1000:.2f}</td><td>{esc(d['description'])}</td></tr>"
+        for d in r.get("discovered", []))
+    found = ""
+    if sel_rows:
+        found += ("<h2>Known effects (CONTRACT §8 library), calibrated 95 % intervals</h2>"
+                  "<table><tr><th>effect</th><th>parameters</th><th>95 % interval</th></tr>"
+                  f"{sel_rows}</table>")
+    if disc_rows:
+        found += ("<h2>Discovered beyond the library (correction terms)</h2>"
+                  "<table><tr><th>term</th><th>parameters</th><th>95 % interval</th>"
+                  "<th>held-out before (mm)</th><th>held-out after (mm)</th><th>physics</th>"
+                  f"</tr>{disc_rows}</table>")
+    if r["significant_mismatch"] and not kinds:
+        found += ("<h2>Unexplained</h2><p>Neither the library nor the correction terms explain "
+                  "the residual; where it lives is shown below (runs, observables, plots).</p>")
     loc = r["located"]
     return f"""<!doctype html><html><head><meta charset="utf-8"><title>sandswim diagnosis</title>
 <style>body{{font-family:sans-serif;max-width:1100px;margin:auto}}table{{border-collapse:collapse}}
 td,th{{border:1px solid #ccc;padding:2px 6px;font-size:13px}}img{{max-width:100%}}</style></head>
 <body><h1>Sim-to-real diagnosis: {esc(verdict)}</h1>
 <p>{esc(r["explanation"])}</p>
+{found}
 <h2>Where</h2><p>observable: <b>{esc(loc["observable"] or "-")}</b>; runs: {esc(", ".join(loc["runs"]) or "-")};
 frequencies: {esc(", ".join(f"{f:g}" for f in loc["frequency_hz"]) or "-")} Hz;
 joints: {esc(", ".join(str(j) for j in loc["joints"]) or "-")};
@@ -190,3 +216,12 @@ time windows: {esc(", ".join(f"{a:g}-{b:g} s" for a, b in loc["time_s"]) or "-")
 <p>Timings: {esc(json.dumps({k: round(v, 2) if isinstance(v, float) else v for k, v in dx.timings.items()}))}</p>
 </body></html>
 """
+
+
+def _params_text(params: dict) -> str:
+    return ", ".join(f"{k} = {int(v)}" if k == "joint" else f"{k} = {v:.4g}"
+                     for k, v in params.items())
+
+
+def _ci_text(ci: dict) -> str:
+    return ", ".join(f"{k}: [{v[0]:.4g}, {v[1]:.4g}]" for k, v in ci.items() if k != "joint")

@@ -50,7 +50,7 @@ def calibrate_fit(problem: Problem, fit: Fit, cands: dict, delay_se: Sequence[fl
     """Calibrate ``fit`` in place (values, intervals, effects). Returns the calibration
     details for details.json (empty when the linearisation failed: the profile intervals stay)."""
     spec_of = spec_lookup(cands)
-    free = free_params_for(fit.parts, fit.effects, spec_of)
+    free = free_params_for(fit.parts, fit.effects, spec_of, step_dt=problem.replayer.dt)
     if not free:
         return {}
     prof = {}
@@ -242,7 +242,10 @@ def run_discovery(problem: Problem, selected: Fit | None, cands: dict, before: S
     lib_parts = [dict(p, parameters=dict(p["parameters"]), ci=dict(p["ci"]))
                  for p in (selected.parts if selected else [])]
     kept_a: list = []
-    if selected is not None and _residual_left(np.asarray(selected.ms_runs), problem.sigma):
+    if selected is not None:
+        if not _residual_left(np.asarray(selected.ms_runs), problem.sigma):
+            # the library model is at the noise level: nothing left to discover
+            return selected, [], list(selected.effects)
         kept_a = discover(problem, list(selected.effects), selected.heldout_error_after,
                           selected.chi2, terms, tell)
     held_a = kept_a[-1].heldout_after if kept_a else \

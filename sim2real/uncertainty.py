@@ -48,6 +48,10 @@ HAC_LAG = 20
 RESOLUTION_FACTOR = 1.0
 #: Integration step (s) of the reference replay.
 REFERENCE_DT = 0.001
+#: Parameters that move when commands take effect: the simulator applies a command at its
+#: next integration step, so the fit cannot resolve them below its step (a staircase in the
+#: parameter, flat within a step); their half-width gets one fit step added.
+STEP_RESOLVED = {("joint_lag", "delay")}
 
 
 @dataclass
@@ -61,6 +65,8 @@ class FreeParam:
     lo: float
     hi: float
     neutral: float | None = None
+    #: resolution of the fit in the parameter's unit (added to the half-width)
+    resolution: float = 0.0
 
     def to_u(self, v: float) -> float:
         return math.log(v) if self.log else float(v)
@@ -129,7 +135,10 @@ def calibrate(problem, effects: Sequence[Effect], free: Sequence[FreeParam],
         span = fp.to_u(fp.hi) - fp.to_u(fp.lo) if not (fp.log and fp.lo <= 0) else 1.0
         h = (profile_half or {}).get((fp.index, fp.name))
         du = 0.5 * h if h and math.isfinite(h) and h > 0 else 0.01 * span
-        steps.append(float(min(max(du, 1e-4 * span), 0.05 * span)))
+        du = float(min(max(du, 1e-4 * span), 0.05 * span))
+        if fp.resolution > 0 and not fp.log:   # across several steps of the staircase
+            du = max(du, 2.0 * fp.resolution)
+        steps.append(du)
 
     def series(fx, i, fast=True, replayer=None) -> list[np.ndarray]:
         rp = replayer or problem.replayer
@@ -194,20 +203,38 @@ def calibrate(problem, effects: Sequence[Effect], free: Sequence[FreeParam],
     step = ainv @ jr_ref
     bias = ainv @ jdm
     sd_noise = np.sqrt(np.maximum(np.diag(cov), 0.0))
+    # the polishing step: the full Gauss-Newton step when it really lowers the misfit (the
+    # search's parabolic interpolation can stop short of the minimum), else only within the
+    # profile interval (+ the bias)
+    def bounded(u, fp):
+        lo = fp.to_u(fp.lo) if not (fp.log and fp.lo <= 0) else -math.inf
+        return min(max(u, lo), fp.to_u(fp.hi))
+
+    lims = [max((profile_half or {}).get((fp.index, fp.name)) or 0.0, 2 * abs(bias[j]),
+                steps[j]) for j, fp in enumerate(free)]
+    u_step = np.array([bounded(u0[j] + float(np.clip(step[j], -lims[j], lims[j])), fp)
+                       for j, fp in enumerate(free)])
+    if np.any(np.abs(step) > np.array(lims)):
+        u_full = np.array([bounded(u0[j] + float(step[j]), fp) for j, fp in enumerate(free)])
+        fx_full = list(effects)
+        for j, fp in enumerate(free):
+            fx_full = _with_value(fx_full, fp, fp.from_u(u_full[j]))
+        ev0, ev1 = problem.evaluate(effects), problem.evaluate(fx_full)
+        # targeting the 1 ms reference may raise the 2 ms misfit by about b^T A b
+        tol = float(bias @ a @ bias) + 3.84
+        if ev1.ok and float(np.sum(ev1.chi2)) <= float(np.sum(ev0.chi2)) + tol:
+            u_step = u_full
     out_fx = list(effects)
     values, intervals = {}, {}
     for j, fp in enumerate(free):
         key = (fp.index, fp.name)
         ph = (profile_half or {}).get(key) or 0.0
-        # the polishing step is trusted only within the profile interval (+ the bias)
-        lim = max(ph, 2 * abs(bias[j]), steps[j])
-        u_new = u0[j] + float(np.clip(step[j], -lim, lim))
+        u_new = float(u_step[j])
         half = Z95 * math.sqrt(sd_noise[j] ** 2 + sd_delay[j] ** 2) \
             + RESOLUTION_FACTOR * abs(bias[j])
-        half = max(half, ph)
+        half = max(half, ph) + fp.resolution
         u_lo = max(u_new - half, fp.to_u(fp.lo) if not (fp.log and fp.lo <= 0) else -math.inf)
         u_hi = min(u_new + half, fp.to_u(fp.hi))
-        u_new = min(max(u_new, u_lo), u_hi)
         v = fp.from_u(u_new)
         values[key] = v
         intervals[key] = [fp.from_u(u_lo), fp.from_u(u_hi)]
@@ -225,9 +252,11 @@ def contains_null(interval: Sequence[float], neutral: float | None) -> bool:
 
 
 def free_params_for(parts: Sequence[dict], effects: Sequence[Effect],
-                    spec_of: Callable[[str, str], object]) -> list[FreeParam]:
+                    spec_of: Callable[[str, str], object],
+                    step_dt: float = 0.002) -> list[FreeParam]:
     """The free parameters of a fit's ``parts`` (discrete ``joint`` indices are fixed), with
-    their search coordinate and bounds from ``spec_of(effect, param)`` (a ParamSpec or None)."""
+    their search coordinate and bounds from ``spec_of(effect, param)`` (a ParamSpec or None);
+    ``step_dt``: the fit's integration step (s), the resolution of :data:`STEP_RESOLVED`."""
     out = []
     for p in parts:
         idx = next((k for k, e in enumerate(effects) if e.name == p["effect"] and
@@ -241,6 +270,7 @@ def free_params_for(parts: Sequence[dict], effects: Sequence[Effect],
             spec = spec_of(p["effect"], name)
             if spec is None:
                 continue
+            res = step_dt if (p["effect"], name) in STEP_RESOLVED else 0.0
             out.append(FreeParam(idx, name, bool(spec.log), float(spec.lo), float(spec.hi),
-                                 spec.neutral))
+                                 spec.neutral, res))
     return out

@@ -41,6 +41,8 @@ def register(sub) -> None:
                    help="candidate effects to leave out of the library (comma-separated)")
     p.add_argument("--no-compositions", action="store_true",
                    help="never combine two effects")
+    p.add_argument("--no-discovery", action="store_true",
+                   help="never fit correction terms beyond the effect library (sim2real.discovery)")
     p.add_argument("--workers", type=int, default=None, metavar="K",
                    help="simulator processes, >= 1 (default: the CPU cores available, at most "
                         "4; or SANDSWIM_DIAGNOSE_WORKERS)")
@@ -82,15 +84,20 @@ def run(args) -> int:
 
     try:
         dx = diagnose(recs, exclude=exclude, physics=args.physics, progress=progress,
-                      compositions=not args.no_compositions, workers=args.workers)
+                      compositions=not args.no_compositions, workers=args.workers,
+                      discovery=not args.no_discovery)
     finally:
         if bar is not None:
             bar.close()
     paths = write_report(dx, args.out)
     rep = dx.report_dict()
+    found = []
+    if rep["selected"]:
+        found.append("selected " + ", ".join(s["effect"] for s in rep["selected"]))
+    if rep["discovered"]:
+        found.append("discovered " + ", ".join(d["term"] for d in rep["discovered"]))
     verdict = ("no significant mismatch" if not rep["significant_mismatch"] else
-               "selected " + ", ".join(s["effect"] for s in rep["selected"]) if rep["selected"]
-               else "unexplained mismatch")
+               "; ".join(found) if found else "unexplained mismatch")
     print(f"{verdict}: {paths['report']} ({dx.timings['total_s']:.1f} s, "
           f"{dx.timings['simulations']} simulations)")
     print(rep["explanation"])

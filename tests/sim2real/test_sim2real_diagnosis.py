@@ -46,7 +46,11 @@ def _diagnose_bags(tmp_path, recs) -> dict:
 
 
 def _check_contract_shape(rep: dict) -> None:
-    assert set(rep) == {"significant_mismatch", "located", "selected", "candidates", "explanation"}
+    assert set(rep) == {"significant_mismatch", "located", "selected", "candidates", "explanation",
+                        "discovered"}
+    for d in rep["discovered"]:
+        assert set(d) == {"term", "parameters", "ci", "description", "heldout_error_before",
+                          "heldout_error_after"}
     assert set(rep["located"]) == {"observable", "runs", "frequency_hz", "joints", "time_s"}
     for c in rep["candidates"]:
         assert set(c) == {"effect", "parameters", "heldout_error_before", "heldout_error_after",
@@ -56,9 +60,10 @@ def _check_contract_shape(rep: dict) -> None:
     assert isinstance(rep["explanation"], str) and rep["explanation"]
 
 
-def _check_named(rep: dict, name: str, params: dict) -> None:
-    """``name`` alone selected, parameters within 20 % (joint exact) and inside their
-    intervals, held-out error at least halved, the effect named in the explanation."""
+def _check_named(rep: dict, name: str, params: dict, covered: bool = True) -> None:
+    """``name`` alone selected, parameters within 20 % (joint exact), the true value inside
+    the 95 % interval (``covered``), held-out error at least halved, nothing discovered, the
+    effect named in the explanation."""
     _check_contract_shape(rep)
     assert rep["significant_mismatch"] is True
     assert [s["effect"] for s in rep["selected"]] == [name], rep["explanation"]
@@ -71,6 +76,9 @@ def _check_named(rep: dict, name: str, params: dict) -> None:
             assert abs(got - true) <= 0.2 * abs(true), (key, got, true)
             lo, hi = sel["ci"][key]
             assert lo <= got <= hi
+            if covered:
+                assert lo <= true <= hi, (key, true, [lo, hi])
+    assert rep["discovered"] == []
     cand = next(c for c in rep["candidates"] if c["effect"] == name)
     assert cand["heldout_error_after"] <= 0.5 * cand["heldout_error_before"]
     if name == "joint_offset":
@@ -101,7 +109,10 @@ def test_servo_speed_limit_from_sim_run_bags_with_added_noise(tmp_path):
         rec.tail = rec.tail + rng.normal(0, NOISE, rec.tail.shape)
         recs.append(rec)
     assert len(recs) == 3
-    _check_named(_diagnose_bags(tmp_path, recs), "servo_speed_limit", {"max_speed": 4.6})
+    # sim-run simulates at the simulator's default 4 ms step, coarser than the fits: its "truth"
+    # is not the nominal 4.6 rad/s to the intervals' precision, so coverage is not checked here
+    _check_named(_diagnose_bags(tmp_path, recs), "servo_speed_limit", {"max_speed": 4.6},
+                 covered=False)
 
 
 @pytest.mark.parametrize("seed", [pytest.param(2, id="seed2"), pytest.param(3, id="seed3")])
@@ -121,6 +132,7 @@ def test_disturbance_outside_library_is_unexplained(tmp_path):
     _check_contract_shape(rep)
     assert rep["significant_mismatch"] is True
     assert rep["selected"] == [], rep["selected"]
+    assert rep["discovered"] == [], rep["discovered"]
     assert "Unexplained" in rep["explanation"]
 
 
@@ -134,3 +146,6 @@ def test_two_effects_are_composed_when_one_is_not_enough(tmp_path):
     for s in rep["selected"]:
         for key, true in truth[s["effect"]].items():
             assert s["parameters"][key] == pytest.approx(true, rel=0.2)
+            lo, hi = s["ci"][key]
+            assert lo <= true <= hi, (s["effect"], key, true, [lo, hi])
+    assert rep["discovered"] == []
