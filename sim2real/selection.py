@@ -305,7 +305,7 @@ def run_discovery(problem: Problem, selected: Fit | None, cands: dict, before: S
                                                                     selected.parts}]
     t_max = max(r.duration for r in problem.recordings)
     entries = []
-    final_fx = list(full.effects)
+    left_out: list = []
     for d, part in zip(kept, full.parts[n_lib:]):
         eff = next(e for e in full.effects if e.name == part["effect"] and
                    all(e.params.get(k) == v for k, v in part["parameters"].items()
@@ -319,6 +319,7 @@ def run_discovery(problem: Problem, selected: Fit | None, cands: dict, before: S
         if nulls:
             notes.append(f"discovered {d.term} left out: its 95 % interval contains the "
                          f"no-effect value")
+            left_out.append(eff)
             continue
         term = "body_force" if d.term.startswith("body_force") else d.term
         entry = d.to_dict(ci)
@@ -338,4 +339,6 @@ def run_discovery(problem: Problem, selected: Fit | None, cands: dict, before: S
         prev["ci"].update(e["ci"])
         prev["heldout_error_after"] = e["heldout_error_after"]
         prev["description"] = describe("body_force", prev["parameters"], prev["ci"], t_max)
-    return selected, merged, final_fx
+    kept_fx = [e for e in full.effects if e not in left_out or
+               any(m["term"] == e.name for m in merged)]
+    return selected, merged, kept_fx

@@ -18,6 +18,10 @@ in 4 of 26 confusion cases). This module linearises the fit at its best values a
   the reference simulator, not the 2 ms one, and is polished past the search's parabolic
   interpolation), and ``RESOLUTION_FACTOR * |b|`` is added to the half-width (1 ms is itself
   one step from the continuum: first-order convergence gives an error of about ``|b|`` left).
+* **Command timing**: the simulator applies a command at its next integration step, so a
+  parameter that moves command times (``joint_lag``) is resolved only to the fit's step (one
+  step is added to the half-width), and the latency (a continuous time shift in the fits) only
+  to half a step of the 1 ms reference.
 * **The estimated command delay** (when ``command_latency`` is not among the fitted effects):
   each run's delay is a nuisance known to its standard error (:mod:`sim2real.locate`); its
   effect on the parameters, ``A^-1 J^T W (dm/dt) se_d``, is added in quadrature.
@@ -52,6 +56,9 @@ REFERENCE_DT = 0.001
 #: next integration step, so the fit cannot resolve them below its step (a staircase in the
 #: parameter, flat within a step); their half-width gets one fit step added.
 STEP_RESOLVED = {("joint_lag", "delay")}
+#: The command latency is fitted as a continuous time shift, but the 1 ms reference replay
+#: applies it at its next step: the resolution bias it gives is uncertain by half a step.
+HALF_REFERENCE_STEP = {("command_latency", "delay")}
 
 
 @dataclass
@@ -270,7 +277,8 @@ def free_params_for(parts: Sequence[dict], effects: Sequence[Effect],
             spec = spec_of(p["effect"], name)
             if spec is None:
                 continue
-            res = step_dt if (p["effect"], name) in STEP_RESOLVED else 0.0
+            res = step_dt if (p["effect"], name) in STEP_RESOLVED else \
+                0.5 * REFERENCE_DT if (p["effect"], name) in HALF_REFERENCE_STEP else 0.0
             out.append(FreeParam(idx, name, bool(spec.log), float(spec.lo), float(spec.hi),
                                  spec.neutral, res))
     return out
