@@ -351,6 +351,11 @@ def explain(dx: Diagnosis, cands: dict) -> str:
            f"Physics left out of the nominal model: {physics}.")
     if fit.undetermined:
         txt += f" Not determined by these data: {', '.join(fit.undetermined)}."
+    worst_after = max(dx.after, key=lambda c: c.excess)
+    if worst_after.significant:
+        txt += (f" A significant residual remains (up to {worst_after.excess * 1000:.1f} mm in run "
+                f"{worst_after.run}) that neither the library nor the correction terms "
+                f"explain: part of the physics is still unexplained.")
     for n in dx.notes:
         txt += f" Note: {n}."
     return txt
