@@ -1,10 +1,12 @@
-"""Benchmark: wall time of ``sandswim diagnose`` on four recorded runs (target: < 2 min on
-2 cores). The runs are sim-to-sim recordings (0.5, 0.75, 1.0, 1.5 Hz, 3 cycles after the
+"""Benchmark: wall time of ``sandswim diagnose`` on four recorded runs (target: < 60 s on
+2 cores, discovery included). The runs are sim-to-sim recordings (0.5, 0.75, 1.0, 1.5 Hz, 3 cycles after the
 ramp, 0.5 mm tracking noise) with a servo speed limit of 4.6 rad/s, written as bags; the timing
 covers loading the bags, the diagnosis and the report (HTML + plots). It is a cold diagnosis:
 a fresh process, so nothing comes from the process-wide replay cache (``cached_runs`` 0).
 
     .venv/bin/python bench/diagnose_speed.py [--effect servo_speed_limit=4.6] [--json]
+    .venv/bin/python bench/diagnose_speed.py --effect joint_gain.joint=3,joint_gain.gain=0.7
+        # out of the library: the discovery runs (a generic term is found)
 """
 from __future__ import annotations
 
@@ -61,6 +63,9 @@ def main() -> int:
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
     out = {"runs": len(bags), "frequencies_hz": freqs, "cycles": args.cycles,
            "effect": args.effect, "selected": rep["selected"],
+           "discovered": [{k: d[k] for k in ("term", "parameters")} for d in rep["discovered"]],
+           "intervals_s": round(dx.timings.get("intervals_s", 0.0), 2),
+           "discovery_s": round(dx.timings.get("discovery_s", 0.0), 2),
            "load_s": round(t_load, 2), "diagnose_s": round(t_dx, 2), "report_s": round(t_rep, 2),
            "total_s": round(t_load + t_dx + t_rep, 2), "simulations": dx.timings["simulations"],
            "cached_runs": dx.timings.get("cached_runs", 0),
@@ -73,7 +78,7 @@ def main() -> int:
     else:
         for k, v in out.items():
             print(f"{k:20s} {v}")
-        print(f"target: total < 120 s on 2 cores -> {'OK' if out['total_s'] < 120 else 'SLOW'}")
+        print(f"target: total < 60 s on 2 cores -> {'OK' if out['total_s'] < 60 else 'SLOW'}")
     return 0
 
 
