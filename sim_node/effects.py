@@ -100,6 +100,12 @@ class Knobs:
     tether: float = 0.0                     # N, pull on the tail segment towards -x
     friction_scale: float = 1.0             # factor on the medium's C_F
     torque_limit: float = math.inf          # N m, servo stall torque
+    # generic correction terms of the diagnosis' discovery (block below)
+    gains: dict = field(default_factory=dict)      # joint 1..N -> gain on its commanded angle
+    lags: dict = field(default_factory=dict)       # joint 1..N -> s its commands act late
+    body_force: tuple = (0.0, 0.0)          # N, container frame, at the tether point
+    friction_drift: float = 0.0             # 1/s: C_F x (1 + rate t)
+    speed_drift: float = 0.0                # 1/s: speed limit x (1 + rate t)
     #: measurement-stage effects as (model, parameters), applied to the markers in this order
     measurements: list = field(default_factory=list)
 
@@ -364,6 +370,102 @@ class TorqueLimit(EffectModel):
         # 0.12-0.15 N m, two thirds of a diagnosis' simulation time.
         return Prior("max_torque", 0.05, 3.0, (0.25, 0.4, 0.6), neutral=None, log=True,
                      mean=3.0, sd=3.0, refine=False)
+
+
+# --------------------------------------------------------------------------------------------
+# Generic correction terms for the diagnosis' discovery (sim2real.discovery; issue 15). Not
+# CONTRACT §8 effects and not library candidates (no prior): general one-joint, time-varying
+# and external-load terms the diagnosis fits when no library effect explains a mismatch.
+# --------------------------------------------------------------------------------------------
+#: Simulator time (s) between updates of a drifting parameter (piecewise constant).
+DRIFT_CHUNK_S = 0.05
+
+
+class _OneJoint(EffectModel):
+    """A term of one servo (parameter ``joint`` 1..N)."""
+
+    joint_specific = True
+
+    def instance(self, params):
+        return f"{self.name} for joint {int(params['joint'])}"
+
+    def check(self, params, n_joints):
+        j = int(params["joint"])
+        if j > n_joints:
+            raise EffectError(f"effect {self.name}: joint = {j} but the robot has "
+                              f"{n_joints} joints (1..{n_joints})")
+
+
+@register
+class JointGain(_OneJoint):
+    name = "joint_gain"
+    stage = "command"
+    params = {"joint": Param("", 1, 199, None, integer=True, doc="joint number 1..N, head to tail"),
+              "gain": Param("", 0.0, 3.0)}
+    main = "gain"
+    doc = "servo `joint` (1..N) turns gain times its commanded angle (about its neutral)"
+    explanation = "one servo does not reach (or overshoots) its commanded amplitude"
+
+    def apply(self, knobs, params):
+        knobs.gains[int(params["joint"])] = float(params["gain"])
+
+
+@register
+class JointLag(_OneJoint):
+    name = "joint_lag"
+    stage = "command"
+    params = {"joint": Param("", 1, 199, None, integer=True, doc="joint number 1..N, head to tail"),
+              "delay": Param("s", 0.0, 0.5)}
+    main = "delay"
+    doc = "servo `joint` (1..N) acts on its commands delay (s) late"
+    explanation = "one servo acts late while the others are on time"
+
+    def apply(self, knobs, params):
+        knobs.lags[int(params["joint"])] = float(params["delay"])
+
+
+@register
+class BodyForce(EffectModel):
+    name = "body_force"
+    stage = "medium"
+    params = {"fx": Param("N", -5.0, 5.0, 0.0), "fy": Param("N", -5.0, 5.0, 0.0)}
+    main = "fy"
+    doc = ("constant external force (fx, fy) N in the container frame on the tail segment "
+           "(where the tether acts)")
+    explanation = "a constant external force pushes the body"
+
+    def apply(self, knobs, params):
+        knobs.body_force = (float(params["fx"]), float(params["fy"]))
+
+
+@register
+class FrictionDrift(EffectModel):
+    name = "friction_drift"
+    stage = "medium"
+    params = {"rate": Param("1/s", -0.5, 2.0)}
+    main = "rate"
+    doc = "body-particle friction C_F times (1 + rate t): the medium changes during a run"
+    explanation = "the medium's friction drifts during a run"
+
+    def apply(self, knobs, params):
+        knobs.friction_drift = float(params["rate"])
+
+
+@register
+class SpeedDrift(EffectModel):
+    name = "speed_drift"
+    stage = "servo"
+    params = {"rate": Param("1/s", -0.25, 1.0)}
+    main = "rate"
+    doc = "servo speed limit times (1 + rate t): the servos slow (or recover) during a run"
+    explanation = "the servos' speed limit drifts during a run"
+
+    def apply(self, knobs, params):
+        knobs.speed_drift = float(params["rate"])
+
+
+#: The discovery terms' effect names (sim2real.discovery builds its term library from them).
+DISCOVERY_EFFECTS = ("joint_gain", "joint_lag", "body_force", "friction_drift", "speed_drift")
 
 
 # --------------------------------------------------------------------------------------------

@@ -23,16 +23,15 @@ def warm_kernels(cfg=None) -> float:
     """Compile the kernels a live graph uses (simulator, tracker); returns the seconds taken."""
     from sandswim_core.config import default_config
     from sim_node.render import Camera, Renderer
-    from sim_node.simulate import Simulator, segment_poses, warm_up
+    from sim_node.rft import RFTStepper
+    from sim_node.simulate import warm_up
     from tracking import link
     from tracking.calibration import from_mapping
 
     t0 = time.perf_counter()
     cfg = cfg or default_config()
     warm_up(cfg)
-    sim = Simulator(cfg)
-    s = sim.state_sample()
-    pose = segment_poses(sim.body, s["head_pose"], s["joint_angle"])[0]
+    pose = RFTStepper(cfg).sample()["segment_pose"][0]
     renderer = Renderer(cfg, Camera.default_for(cfg, width=320, height=180))
     img = renderer.render(pose, 0.0)
     tracker = link.FrameTracker(from_mapping(renderer.camera.calibration_dict(
