@@ -43,7 +43,7 @@ def _image(width: int, height: int, kind: str):
         return np.random.default_rng(0).integers(0, 255, (height, width, 3), dtype=np.uint8)
     from sandswim_core.config import default_config
     from sim_node.render import Camera, Renderer, RenderOptions
-    from tracking.artificial import wave_poses
+    from sim_node.artificial import wave_poses
 
     cfg = default_config()
     ren = Renderer(cfg, Camera.default_for(cfg).with_resolution(width, height),

@@ -32,7 +32,7 @@ import numpy as np  # noqa: E402
 from sandswim_core.config import default_config  # noqa: E402
 from sim_node.render import Camera, RenderOptions  # noqa: E402
 from tracking import link  # noqa: E402
-from tracking.artificial import make_video  # noqa: E402
+from sim_node.artificial import make_video  # noqa: E402
 from tracking.calibration import load_calibration  # noqa: E402
 from tracking.video import VideoReader  # noqa: E402
 

@@ -117,7 +117,7 @@ def make_tracker(out: Path, frames: int = 50) -> None:
     from sandswim_ros.bag.record import Recorder
     from sandswim_ros.testing import close_context, new_context, spin_until
     from sim_node.render import Camera, Renderer, RenderOptions
-    from tracking.artificial import wave_poses
+    from sim_node.artificial import wave_poses
     from tracking.calibration import from_mapping
     from tracking.node import TrackerNode
 

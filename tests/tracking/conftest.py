@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import pytest
 
-from tracking.artificial import make_video
+from sim_node.artificial import make_video
 from tracking_synth import CASES, DURATION, SPEED, small_camera, small_config
 
 

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from sim_node.render import Renderer, RenderOptions
-from tracking.artificial import wave_poses
+from sim_node.artificial import wave_poses
 from tracking.calibration import from_mapping
 from tracking_synth import small_camera, small_config
 

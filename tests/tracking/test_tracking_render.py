@@ -5,7 +5,7 @@ import numpy as np
 import yaml
 
 from sim_node.render import Camera, HandPass, Renderer, RenderOptions
-from tracking.artificial import wave_poses
+from sim_node.artificial import wave_poses
 from tracking.calibration import from_mapping
 from tracking_synth import small_camera, small_config
 
@@ -88,7 +88,7 @@ def test_calibration_dict_is_a_valid_contract_file(tmp_path):
 
 
 def test_dropped_frames_option_is_seeded_and_leaves_gaps(tmp_path):
-    from tracking.artificial import make_video
+    from sim_node.artificial import make_video
     from tracking.video import VideoReader
 
     cfg = small_config()

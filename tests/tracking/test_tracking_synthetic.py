@@ -137,7 +137,7 @@ def test_video_without_markers_reports_lost_everywhere(tmp_path):
     """A bed with no robot in view (the renderer with the masts far outside the image): the
     tracker must not invent markers from look-alike particles."""
     from sim_node.render import Renderer, RenderOptions
-    from tracking.artificial import wave_poses
+    from sim_node.artificial import wave_poses
     from tracking_synth import small_camera
     import cv2
 
@@ -192,7 +192,7 @@ def test_full_resolution_uses_the_downsampled_window_accurately(tmp_path):
     """At 1280 x 720 the marker is ~12 px in radius and is searched in a 2x area-downsampled
     window: still sub-millimetre (and sub-pixel) on the default camera."""
     from sim_node.render import Camera, RenderOptions
-    from tracking.artificial import make_video
+    from sim_node.artificial import make_video
     from tracking.preprocess import working_factor
 
     cfg = small_config()

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from tracking import pipeline
-from tracking.artificial import set_frame_times
+from tracking.mp4times import set_frame_times
 from tracking.calibration import load_calibration
 from tracking.video import VideoError, VideoReader, frame_gaps
 from tracking_synth import small_config

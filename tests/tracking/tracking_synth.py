@@ -8,7 +8,7 @@ import pytest
 
 from sandswim_core.config import default_config
 from sim_node.render import Camera, HandPass, RenderOptions
-from tracking.artificial import make_video
+from sim_node.artificial import make_video
 
 DURATION = 1.2
 SPEED = 0.06          # m/s, the truth's body speed
