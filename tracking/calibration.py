@@ -153,13 +153,16 @@ def _points(raw: Any, key: str, source: str) -> np.ndarray:
     return arr
 
 
-def _colour(raw: Any, key: str, source: str) -> np.ndarray:
+def parse_colour(raw: Any, key: str, source: str) -> np.ndarray:
     """An ``[r, g, b]`` or ``"#rrggbb"`` colour -> BGR float array."""
     if isinstance(raw, str):
         s = raw.lstrip("#")
         if len(s) != 6:
             raise CalibrationError(f"{source}: {key} = {raw!r}: use '#rrggbb' or [r, g, b]")
-        rgb = [int(s[i:i + 2], 16) for i in (0, 2, 4)]
+        try:
+            rgb = [int(s[i:i + 2], 16) for i in (0, 2, 4)]
+        except ValueError:
+            raise CalibrationError(f"{source}: {key} = {raw!r}: use '#rrggbb' or [r, g, b]") from None
     else:
         try:
             rgb = [float(v) for v in raw]
@@ -220,7 +223,7 @@ def from_mapping(raw: Any, source: str = "<calibration>") -> Calibration:
         for name, val in mc.items():
             if name not in ("head", "tail", "both"):
                 raise CalibrationError(f"{source}: marker_colors.{name}: use head, tail or both")
-            colours[name] = _colour(val, f"marker_colors.{name}", source)
+            colours[name] = parse_colour(val, f"marker_colors.{name}", source)
         if "both" in colours:
             colours.setdefault("head", colours["both"])
             colours.setdefault("tail", colours.pop("both"))

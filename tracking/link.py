@@ -21,7 +21,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import locate, preprocess
+from collections import Counter
+
+from . import acquire, locate, preprocess
 from .calibration import Calibration
 
 DETECTED, PREDICTED, INTERPOLATED, LOST = "detected", "predicted", "interpolated", "lost"
@@ -70,6 +72,7 @@ class MarkerState:
     n_det: int = 0
     noise: tuple[float, float] | None = None
     noise_age: int = 0
+    radius: float | None = None      # ball radius in the image (px), measured at acquisition
 
     def predict(self, t: float) -> np.ndarray | None:
         if self.xy is None:
@@ -96,8 +99,12 @@ class SwapEvent:
 class FrameTracker:
     """Online head/tail tracker: call :meth:`update` with each frame (BGR) and its time (s)."""
 
-    def __init__(self, calib: Calibration, cfg=None, params: TrackerParams | None = None):
+    def __init__(self, calib: Calibration, cfg=None, params: TrackerParams | None = None,
+                 seeds: dict[str, tuple[float, float]] | None = None):
+        """``seeds``: optional first-frame pixel positions ``{"head": (u, v), "tail": ...}``
+        given by the user (DLTdv/Tracker style); each starts its marker's track."""
         self.calib = calib
+        self.seeds = dict(seeds or {})
         self.params = params or TrackerParams()
         self.max_predict, self.max_gap = self.params.horizons(
             cfg.wave.frequency if cfg is not None else None)
@@ -116,6 +123,20 @@ class FrameTracker:
         self._last_global = -10**9
         self._last_t: float | None = None
         self._frame_dt = 0.01          # s, refined from the frame times
+        # The static scene (bed, walls, floor), learned over time: markers are what moves.
+        self.background = acquire.Background(
+            factor=max(1, int(acquire.SCALE_RANGE[0] * self.radius / 2.0)))
+        #: Why the markers could not be found, frame by frame (reason -> frames), per marker.
+        self.reasons = {n: Counter() for n in NAMES}
+        #: The last acquisition attempt (candidates and choice), for previews.
+        self.last_attempt: acquire.PairChoice | None = None
+        self.hinted = {n: n in calib.marker_colors for n in NAMES}
+
+    def prime(self, frames) -> None:
+        """Learn the static background from frames ``(t_s, bgr)`` sampled over the video
+        before tracking it (offline: the first seconds), so acquisition can start at once."""
+        for t, img in frames:
+            self.background.offer(img, t)
 
     # ---- set-up on the first frame ------------------------------------------------------------------
     def _init_specs(self, img: np.ndarray) -> None:
@@ -139,10 +160,56 @@ class FrameTracker:
         """Farthest a marker can move in ``dt`` s (px)."""
         return self.params.max_speed * dt * self.calib.pixels_per_metre()
 
+    def _learn_appearance(self, img: np.ndarray, n: str, blob: acquire.Blob) -> None:
+        """Radius and feature of marker ``n`` from a confident acquisition ``blob``: the ball's
+        colour against the bed under it (from the background); a ball of the bed's own colour
+        is tracked by its difference to the background."""
+        st = self.states[n]
+        st.radius = float(blob.radius)
+        if self.hinted[n]:
+            self.specs[n] = preprocess.FeatureSpec(st.radius, self.specs[n].bed, self.specs[n].hint)
+            return
+        c_m = locate.ball_colour(img, blob.x, blob.y, st.radius)
+        bg = self.background.region(int(blob.x - st.radius), int(blob.y - st.radius),
+                                    int(blob.x + st.radius) + 1, int(blob.y + st.radius) + 1)
+        c_b = (bg.reshape(-1, 3).mean(axis=0) if bg is not None and bg.size else self.bed)
+        d = preprocess.colour_direction(c_m, c_b)
+        weak = d is None or float(np.linalg.norm(np.asarray(c_m, float) - c_b)) < 30.0
+        # With a background, the difference to it is the feature: static look-alikes (grains,
+        # bolts, clutter) vanish from it whatever their colour.
+        self.specs[n] = preprocess.FeatureSpec(st.radius, preprocess.unit(c_b),
+                                               None if weak else d,
+                                               motion=self.background.ready,
+                                               motion_level=0.4 * float(blob.contrast))
+        st.colour, st.area, st.n_det, st.noise = None, None, 0, None
+        self.radius = float(np.mean([s.radius for s in self.states.values()
+                                     if s.radius is not None]))
+
+    def _blob_candidate(self, img: np.ndarray, n: str, blob: acquire.Blob
+                        ) -> locate.Candidate | None:
+        """Refine an acquisition blob with marker ``n``'s feature into a candidate."""
+        spec = self.specs[n]
+        found, _ = locate.locate_roi(img, blob.xy, int(math.ceil(blob.radius)) + 2, spec,
+                                     max_n=1, noise=(0.0, locate.MIN_SIGMA),
+                                     background=self.background)
+        c = found[0] if found else None
+        if c is None or np.hypot(*(c.xy - blob.xy)) > blob.radius:
+            c = locate.Candidate(blob.x, blob.y, blob.contrast, 0.0, 0.0,
+                                 locate.ball_colour(img, blob.x, blob.y, blob.radius), 0.0)
+        c.snr = blob.contrast
+        c.score = 0.9
+        return c
+
     def _looks_right(self, c: locate.Candidate, st: MarkerState) -> bool:
         if c.score < self.params.min_score:
             return False
-        if st.colour is not None and st.n_det >= 3:
+        if st.colour is not None and st.n_det >= 3 and self.specs[st.name].motion:
+            # Found by motion (any colour, dark ones included): a looser, absolute test that
+            # still refuses a hand or the wire, as chromaticity is noisy for dark balls.
+            dist = float(np.linalg.norm(np.asarray(c.colour, float) - st.colour))
+            if dist > max(45.0, 0.4 * float(np.linalg.norm(st.colour))):
+                return False
+        elif st.colour is not None and st.n_det >= 3:
             a, b = c.colour, st.colour
             nc = math.sqrt(a[0] * a[0] + a[1] * a[1] + a[2] * a[2])
             ns = math.sqrt(b[0] * b[0] + b[1] * b[1] + b[2] * b[2])
@@ -154,7 +221,8 @@ class FrameTracker:
             lo, hi = self.params.brightness_range
             if not lo <= nc / ns <= hi:
                 return False
-        if st.area is not None and st.n_det >= 3:
+        settled = st.n_det >= (self.params.learn_frames if self.specs[st.name].motion else 3)
+        if st.area is not None and settled:
             lo, hi = self.params.area_range
             if not lo * st.area <= c.area <= hi * st.area:
                 return False  # partly hidden (hand, wire) or merged with something: not trusted
@@ -170,7 +238,10 @@ class FrameTracker:
             self._frame_dt += 0.1 * (min(t - self._last_t, 3 * self._frame_dt) - self._frame_dt) \
                 if self.frame_index > 1 else (t - self._last_t) - self._frame_dt
         self._last_t = t
+        self.background.offer(img, t)
         found: dict[str, locate.Candidate | None] = {n: None for n in NAMES}
+        if self.seeds and self.frame_index == 0:
+            self._start_from_seeds(img, found)
         for n in NAMES:
             st = self.states[n]
             if st.xy is None or t - st.t_last > self.max_predict:
@@ -186,6 +257,7 @@ class FrameTracker:
             self._last_global = self.frame_index
             self._reacquire(img, t, found, missing)
         self._check_identity(found, t)
+        self._note_reasons(img, found, t)
         out = {}
         for n in NAMES:
             st = self.states[n]
@@ -205,23 +277,34 @@ class FrameTracker:
         pred = st.predict(t)
         dt = t - st.t_last
         speed = float(np.hypot(*st.vel))
-        half = 1.5 * self.radius + 3.0 + 0.5 * speed * dt
+        r = st.radius or self.radius
+        half = 1.5 * r + 3.0 + 0.5 * speed * dt
         if dt > 1.5 * self._frame_dt:  # after misses it may have turned: widen with the time missed
-            half += min(self._max_step_px(dt), 8 * self.radius)
+            half += min(self._max_step_px(dt), 8 * r)
         spec = self.specs[st.name]
         refresh = st.noise is None or st.noise_age >= 10
         cands, noise = locate.locate_roi(img, pred, int(math.ceil(half)), spec,
-                                         noise=None if refresh else st.noise)
+                                         noise=None if refresh else st.noise,
+                                         background=self.background)
         if refresh:
             st.noise, st.noise_age = noise, 0
         st.noise_age += 1
         good = [c for c in cands if self._looks_right(c, st)]
         if not good:
             return None
-        return min(good, key=lambda c: np.hypot(*(c.xy - pred)) / self.radius + 2 * (1 - c.score))
+        return min(good, key=lambda c: np.hypot(*(c.xy - pred)) / r + 2 * (1 - c.score))
 
     def _reacquire(self, img: np.ndarray, t: float, found: dict, missing: list[str]) -> None:
         """Whole-frame search for the ``missing`` markers, gated by geometry and appearance."""
+        self._reacquire_spatial(img, t, found, missing)
+        still = [n for n in missing if found[n] is None]
+        if still and self.background.ready:
+            self._reacquire_moving(img, t, found, still)
+
+    def _reacquire_spatial(self, img: np.ndarray, t: float, found: dict, missing: list[str]
+                           ) -> None:
+        """Whole-frame band-pass search at the nominal scale (markers that stand out in
+        colour or brightness from the bed); :meth:`_reacquire_moving` takes what it misses."""
         hh, th = self.specs["head"].hint, self.specs["tail"].hint
         shared = (hh is None and th is None) or (
             hh is not None and th is not None and np.allclose(hh, th, atol=0.05))
@@ -284,6 +367,118 @@ class FrameTracker:
                 if t - st.t_last > self.max_predict:
                     st.vel = np.zeros(2)
 
+    def _reacquire_moving(self, img: np.ndarray, t: float, found: dict, missing: list[str]
+                          ) -> None:
+        """Acquisition by motion: ball-shaped blobs that differ from the static background,
+        at any scale; both missing -> a pair (:func:`acquire.choose_pair`), one missing -> the
+        blob that fits the other marker and its own last position."""
+        r_nom = self.calib.marker_radius_px()
+        blobs, _ = acquire.moving_blobs(img, self.background, r_nom)
+        taken = [found[n].xy for n in NAMES if found[n] is not None]
+        blobs = [b for b in blobs if all(np.hypot(*(b.xy - p)) > 1.5 * b.radius for p in taken)]
+        if len(missing) == 2:
+            choice = acquire.choose_pair(blobs, self._world, self.sep_range, self.travel)
+            self.last_attempt = choice
+            if choice.head is None:
+                self._acq_reason = choice.reason
+                return
+            for n, b in (("head", choice.head), ("tail", choice.tail)):
+                if self.states[n].n_det == 0:
+                    self._learn_appearance(img, n, b)
+                found[n] = self._blob_candidate(img, n, b)
+                if t - self.states[n].t_last > self.max_predict:
+                    self.states[n].vel = np.zeros(2)
+            return
+        n = missing[0]
+        other = "tail" if n == "head" else "head"
+        st = self.states[n]
+        w_other = self._world(found[other].xy) if found[other] is not None else None
+        fits = []
+        for b in blobs:
+            b.world = self._world(b.xy)
+            if not acquire.inside_container(b.world):
+                continue
+            if st.radius is not None and not 0.6 <= b.radius / st.radius <= 1.0 / 0.6:
+                continue
+            cost = 0.0
+            if w_other is not None:
+                d = float(np.hypot(*(b.world - w_other)))
+                if not self.sep_range[0] <= d <= self.sep_range[1]:
+                    continue
+                ahead = float(np.dot(b.world - w_other, self.travel))
+                if not self.by_colour and (n == "head") != (ahead > 0):
+                    continue
+            if st.xy is not None:
+                reach = self._max_step_px(t - st.t_last) + 3 * (st.radius or self.radius)
+                dist = float(np.hypot(*(b.xy - st.xy)))
+                if dist > reach:
+                    continue
+                cost += dist / reach
+            # A marker seen before keeps what was learned about it (a hand must not teach it).
+            c = self._blob_candidate(img, n, b) if st.n_det > 0 else None
+            if c is not None and st.n_det >= 3 and not self._looks_right(c, st):
+                continue
+            fits.append((cost - 0.02 * b.contrast, b, c))
+        if not fits:
+            self._acq_reason = acquire.NO_BLOB if not blobs else acquire.NO_PAIR
+            return
+        fits.sort(key=lambda f: f[0])
+        if len(fits) > 1 and fits[1][1].contrast * acquire.PAIR_MARGIN > fits[0][1].contrast \
+                and st.xy is None:
+            self._acq_reason = acquire.AMBIGUOUS
+            return
+        _, b, c = fits[0]
+        if st.n_det == 0:
+            self._learn_appearance(img, n, b)
+            c = self._blob_candidate(img, n, b)
+        found[n] = c
+        if t - st.t_last > self.max_predict:
+            st.vel = np.zeros(2)
+
+    def _start_from_seeds(self, img: np.ndarray, found: dict) -> None:
+        """First frame with user seeds: the strongest marker-like blob near each seed, else
+        the seed itself (its colour learned there)."""
+        h, w = img.shape[:2]
+        r_nom = self.calib.marker_radius_px()
+        for n, (u, v) in self.seeds.items():
+            best = None
+            for scale in (0.5, 0.75, 1.0, 1.5, 2.0, 3.0):
+                spec = preprocess.FeatureSpec(scale * r_nom, preprocess.unit(self.bed),
+                                              self.specs[n].hint)
+                cands, _ = locate.locate_roi(img, np.array([u, v]), int(2 * r_nom) + 2, spec,
+                                             max_n=1)
+                for c in cands:
+                    if np.hypot(c.x - u, c.y - v) <= 1.5 * scale * r_nom + 2 and (
+                            best is None or c.snr > best[0].snr):
+                        best = (c, scale * r_nom)
+            if best is None:
+                c = locate.Candidate(float(u), float(v), 0.0, 0.0, 0.9,
+                                     locate.ball_colour(img, u, v, r_nom), 0.0)
+                best = (c, r_nom)
+            c, r = best
+            c.score = max(c.score, 0.9)
+            self._learn_appearance(img, n, acquire.Blob(c.x, c.y, r, c.snr))
+            found[n] = c
+
+    def _note_reasons(self, img: np.ndarray, found: dict, t: float) -> None:
+        """Count why each marker without a detection in this frame is missing."""
+        reason = getattr(self, "_acq_reason", None) or (
+            acquire.NO_BACKGROUND if not self.background.ready else acquire.NO_BLOB)
+        h, w = img.shape[:2]
+        for n in NAMES:
+            if found[n] is not None:
+                continue
+            st = self.states[n]
+            p = st.predict(t)
+            r = st.radius or self.radius
+            if p is not None and not (r <= p[0] <= w - 1 - r and r <= p[1] <= h - 1 - r):
+                self.reasons[n]["the marker left the frame"] += 1
+            elif st.xy is not None and t - st.t_last <= self.max_predict:
+                self.reasons[n]["hidden or not marker-like for a moment (predicted)"] += 1
+            else:
+                self.reasons[n][reason] += 1
+        self._acq_reason = None
+
     def _initialise(self, found: dict, pools: dict) -> None:
         """First sight of both: the best-scoring pair at a plausible head-tail distance; the
         head is the one further along the expected heading."""
@@ -295,6 +490,8 @@ class FrameTracker:
                 if a is b:
                     continue
                 wa, wb = self._world(a.xy), self._world(b.xy)
+                if not (acquire.inside_container(wa) and acquire.inside_container(wb)):
+                    continue
                 d = float(np.hypot(*(wa - wb)))
                 if not self.sep_range[0] <= d <= self.sep_range[1]:
                     continue
@@ -323,10 +520,12 @@ class FrameTracker:
             found["head"], found["tail"] = tl, h
             sh, stt = self.states["head"], self.states["tail"]
             # Swap the learned states too so continuity follows the corrected labels.
-            for attr in ("xy", "vel", "t_last", "noise"):
+            # Everything learned about a physical marker moves with its corrected label.
+            for attr in ("xy", "vel", "t_last", "noise", "colour", "area", "n_det", "radius"):
                 a, b = getattr(sh, attr), getattr(stt, attr)
                 setattr(sh, attr, b)
                 setattr(stt, attr, a)
+            self.specs["head"], self.specs["tail"] = self.specs["tail"], self.specs["head"]
             self.swaps.append(SwapEvent(float(t), "head fell behind the tail along the direction "
                                                   "of travel; labels swapped back"))
         else:
@@ -342,6 +541,18 @@ class FrameTracker:
         st.t_last = t
         if st.n_det < self.params.learn_frames:
             st.colour = c.colour if st.colour is None else (st.colour * st.n_det + c.colour) / (st.n_det + 1)
+            spec = self.specs[st.name]
+            if spec.motion and c.area > 0 and st.radius is not None:
+                # The acquisition measured the size roughly; the support's area refines it.
+                # (area is in the search's working pixels: scale back to the frame's)
+                r_new = 1.08 * math.sqrt(c.area / math.pi) * preprocess.working_factor(
+                    spec.radius_px)
+                r_nom = self.calib.marker_radius_px()
+                r_new = min(max(r_new, acquire.SCALE_RANGE[0] * r_nom),
+                            acquire.SCALE_RANGE[1] * r_nom)
+                st.radius += (r_new - st.radius) / (st.n_det + 2)
+                self.specs[st.name] = preprocess.FeatureSpec(
+                    st.radius, spec.bed, spec.hint, spec.motion, spec.motion_level)
         # The size adapts slowly (blur and perspective change it a little across the view).
         if st.area is None:
             st.area = c.area

@@ -23,6 +23,8 @@ SNR_HALF = 5.0
 #: flat, noiseless background must not turn codec ripples into "significant" blobs.
 MIN_SIGMA = 0.5
 MIN_CONTRAST = 8.0
+#: Difference to the background (grey levels) below which nothing is taken to have moved.
+MOTION_LEVEL = 10.0
 
 
 @dataclass
@@ -109,9 +111,30 @@ def score_of(snr: float) -> float:
     return float(snr / (snr + SNR_HALF)) if snr > 0 else 0.0
 
 
+def motion_support(diff: np.ndarray, radius_px: float, level: float = 0.0) -> np.ndarray:
+    """Where the frame differs from the static background, as a 0..100 mask: the difference
+    is clipped at half its high level, so a shaded ball becomes a uniform disc (its centroid
+    is the geometric centre, not pulled towards its dark or bright side), and opened, so the
+    thin mast and tether wire drop out."""
+    d = cv2.GaussianBlur(diff, (0, 0), max(0.5, 0.25 * radius_px))
+    hi = float(np.percentile(d, 99.5)) if d.size else 0.0
+    # Half the window's high level, but never below the marker's own (learned) level: a
+    # window without the marker must not turn codec noise into a "marker".
+    level = max(0.5 * hi, level, MOTION_LEVEL)
+    m = np.clip(d * (100.0 / level), 0.0, 100.0)
+    k = int(round(0.6 * radius_px))
+    if k >= 1:
+        # Closing first fills the patches of a ball that happen to match the bed under it.
+        kc = max(1, int(round(0.4 * radius_px)))
+        elc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * kc + 1, 2 * kc + 1))
+        el = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * k + 1, 2 * k + 1))
+        m = cv2.morphologyEx(cv2.morphologyEx(m, cv2.MORPH_CLOSE, elc), cv2.MORPH_OPEN, el)
+    return m
+
+
 def locate_roi(frame: np.ndarray, centre: np.ndarray, half: int, spec: preprocess.FeatureSpec,
-               max_n: int = 2, noise: tuple[float, float] | None = None
-               ) -> tuple[list[Candidate], tuple[float, float]]:
+               max_n: int = 2, noise: tuple[float, float] | None = None,
+               background=None) -> tuple[list[Candidate], tuple[float, float]]:
     """Candidates within a (2 ``half`` + 1)^2 px window around ``centre`` (px), and the
     feature's (median, sigma) used for their snr.
 
@@ -132,7 +155,17 @@ def locate_roi(frame: np.ndarray, centre: np.ndarray, half: int, spec: preproces
         return [], noise or (0.0, 1.0)
     roi = preprocess.downsample(frame[y0:y1, x0:x1], fac)
     sp = spec.scaled(fac) if fac > 1 else spec
-    feat = preprocess.feature(roi, sp)
+    feat = None
+    if spec.motion and background is not None:
+        # The bed's own colour: the marker is what differs from the static background.
+        from .acquire import difference
+
+        bg = background.region(x0, y0, x1, y1)
+        if bg is not None and bg.shape[:2] == (y1 - y0, x1 - x0):
+            roi = motion_support(difference(roi, preprocess.downsample(bg, fac)),
+                                 sp.radius_px, sp.motion_level)
+    if feat is None:
+        feat = preprocess.feature(roi, sp)
     if noise is None:
         noise = robust_noise(feat)
     med, sig = noise

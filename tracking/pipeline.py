@@ -46,6 +46,7 @@ class TrackResult:
     kinematics: dict = field(default_factory=dict)
     calibration: Calibration | None = None
     marker_height: float = 0.0
+    radius_px: dict = field(default_factory=dict)   # measured ball radius per marker (px)
 
     def summary(self) -> dict:
         """JSON-ready summary: counts per status, identity swaps, dropped frames, kinematics."""
@@ -65,6 +66,7 @@ class TrackResult:
                      "mean_score": float(np.mean(self.tail_score[self.tail_status == "detected"]))
                      if np.any(self.tail_status == "detected") else None},
             "identity_swaps": [{"t": s.t, "reason": s.reason} for s in self.swaps],
+            "marker_radius_px": self.radius_px,
             "events": status_events(self.times, {"head": self.head_status,
                                                  "tail": self.tail_status}),
             "dropped_frames": {"gaps": self.gaps,
@@ -99,13 +101,36 @@ def status_events(times: np.ndarray, statuses: dict[str, np.ndarray]) -> list[di
     return out
 
 
+#: Offline, the static background is learned from this much of the video first (s).
+PRIME_S = 3.0
+
+
+def _pairs(frames):
+    for fr in frames:
+        yield (fr.t, fr.image) if hasattr(fr, "image") else fr
+
+
+def prime_frames(frames, seconds: float = PRIME_S):
+    """The first ``seconds`` of ``frames`` (``(t, bgr)``), for the background."""
+    t0 = None
+    for t, img in _pairs(frames):
+        t0 = t if t0 is None else t0
+        if t - t0 > seconds:
+            break
+        yield t, img
+
+
 def track_frames(frames, calib: Calibration, cfg=None, params: link.TrackerParams | None = None,
-                 progress=None):
+                 progress=None, prime=None, seeds=None):
     """Run the online tracker over an iterable of :class:`~.video.Frame` (or (t, image) pairs).
 
+    ``prime``: frames to learn the static background from first (see :mod:`.acquire`);
+    ``seeds``: user pixel positions of the markers in the first frame.
     Returns (times, observations per marker as lists of :class:`~.link.Observation`, tracker).
     """
-    tracker = link.FrameTracker(calib, cfg, params)
+    tracker = link.FrameTracker(calib, cfg, params, seeds=seeds)
+    if prime is not None:
+        tracker.prime(prime_frames(prime))
     times, obs = [], {n: [] for n in link.NAMES}
     for fr in frames:
         t, img = (fr.t, fr.image) if hasattr(fr, "image") else fr
@@ -120,9 +145,11 @@ def track_frames(frames, calib: Calibration, cfg=None, params: link.TrackerParam
 
 def track_video(video_path: str | Path, calib: Calibration, cfg=None,
                 params: link.TrackerParams | None = None, progress: bool = False,
-                start_time: float | None = None) -> TrackResult:
+                start_time: float | None = None, seeds=None) -> TrackResult:
     """Track the head and tail markers through a video file; see the module docstring."""
     bar = None
+    with VideoReader(video_path) as primer:
+        prime = list(prime_frames(primer))
     with VideoReader(video_path) as reader:
         calib.check_image_size(reader.width, reader.height, f"video {video_path}")
         if progress:
@@ -130,7 +157,8 @@ def track_video(video_path: str | Path, calib: Calibration, cfg=None,
             bar = tqdm(total=reader.frame_count or None, desc="track", unit="frame")
         try:
             result = track_sequence(reader, calib, cfg, params, source=str(video_path),
-                                    progress=bar, start_time=start_time)
+                                    progress=bar, start_time=start_time, prime=prime,
+                                    seeds=seeds)
         finally:
             if bar is not None:
                 bar.close()
@@ -139,15 +167,17 @@ def track_video(video_path: str | Path, calib: Calibration, cfg=None,
 
 
 def track_sequence(frames, calib: Calibration, cfg=None, params: link.TrackerParams | None = None,
-                   source: str = "<frames>", progress=None, start_time: float | None = None
-                   ) -> TrackResult:
+                   source: str = "<frames>", progress=None, start_time: float | None = None,
+                   prime=None, seeds=None) -> TrackResult:
     """Track an iterable of frames (:class:`~.video.Frame` or ``(t_s, bgr)`` pairs, in time
-    order) - a video file's, or camera images from a bag - into a :class:`TrackResult`."""
+    order) - a video file's, or camera images from a bag - into a :class:`TrackResult`.
+    ``prime``: frames (e.g. the same ones again) to learn the static background from first."""
     from sandswim_core.config import default_config
 
     cfg = cfg or default_config()
     params = params or link.TrackerParams()
-    times, obs, tracker = track_frames(frames, calib, cfg, params, progress)
+    times, obs, tracker = track_frames(frames, calib, cfg, params, progress, prime=prime,
+                                       seeds=seeds)
     if len(times) == 0:
         from sandswim_core.errors import UserError
         raise UserError(f"{source}: no frames to track")
@@ -182,9 +212,78 @@ def track_sequence(frames, calib: Calibration, cfg=None, params: link.TrackerPar
     for n, k in lost.items():
         if k:
             log.info("%s marker lost in %d of %d frames", n, k, len(times))
-    return TrackResult(source, times, head[0], tail[0], head[1], tail[1], head[2],
-                       tail[2], head[3], tail[3], swaps, [], frame_gaps(times), kin, calib,
-                       calib.marker_height)
+    result = TrackResult(source, times, head[0], tail[0], head[1], tail[1], head[2],
+                         tail[2], head[3], tail[3], swaps, [], frame_gaps(times), kin, calib,
+                         calib.marker_height)
+    result.warnings.extend(honest_warnings(result, tracker))
+    result.radius_px = {n: tracker.states[n].radius for n in link.NAMES}
+    return result
+
+
+#: Below this fraction of frames detected a marker gets a warning that says why.
+WARN_BELOW = 0.95
+
+
+def plausibility_warnings(result: TrackResult, sep_range: tuple[float, float]) -> list[str]:
+    """Warnings when "detected" points do not behave like the two markers of one body: a
+    head-tail distance the body cannot have, points outside the container, or a track that
+    stays put while the other swings (a static look-alike followed instead of a marker)."""
+    from .acquire import inside_container
+
+    out = []
+    hd = result.head_status == link.DETECTED
+    td = result.tail_status == link.DETECTED
+    both = hd & td
+    if both.sum() >= 5:
+        d = np.hypot(*(result.head[both] - result.tail[both]).T)
+        bad = (d < sep_range[0]) | (d > sep_range[1])
+        if bad.mean() > 0.05:
+            out.append(f"the head-tail distance is outside what the body allows "
+                       f"({sep_range[0]:.2f}-{sep_range[1]:.2f} m) in {100 * bad.mean():.0f} % of "
+                       "the frames with both detected: one marker is probably a look-alike")
+    spread = {}
+    for name, xy, det in (("head", result.head, hd), ("tail", result.tail, td)):
+        if det.sum() < 5:
+            continue
+        outside = np.array([not inside_container(p) for p in xy[det]])
+        if outside.mean() > 0.05:
+            out.append(f"{name} marker: {100 * outside.mean():.0f} % of its detections map "
+                       "outside the container (a look-alike, or the calibration is wrong)")
+        spread[name] = float(np.max(np.ptp(xy[det], axis=0)))
+    if len(spread) == 2:
+        lo, hi = sorted(spread, key=spread.get)
+        if spread[lo] < 0.004 and spread[hi] > 0.02:
+            out.append(f"the {lo} track does not move (range {1000 * spread[lo]:.1f} mm) while "
+                       f"the {hi} moves {1000 * spread[hi]:.0f} mm: a static look-alike was "
+                       f"probably followed as the {lo} marker")
+    return out
+
+
+def honest_warnings(result: TrackResult, tracker) -> list[str]:
+    """One warning per marker detected in fewer than 95 % of the frames, naming the main
+    reasons the tracker recorded (no plausible blob, look-alikes, left the frame, ...), and
+    one when the kinematics could not be computed."""
+    out = []
+    n = len(result.times)
+    labels_swapped = any("whole run" in s.reason for s in result.swaps)
+    for name, st in (("head", result.head_status), ("tail", result.tail_status)):
+        det = int(np.sum(st == link.DETECTED))
+        if n == 0 or det >= WARN_BELOW * n:
+            continue
+        # Reasons were counted under the online label; a whole-run swap exchanges them.
+        src = {"head": "tail", "tail": "head"}[name] if labels_swapped else name
+        reasons = tracker.reasons[src].most_common(3)
+        why = "; ".join(f"{r} ({k} frames)" for r, k in reasons) or "no reason recorded"
+        if det == 0:
+            out.append(f"no {name} marker found in any frame: {why}")
+        else:
+            out.append(f"{name} marker detected in only {det} of {n} frames "
+                       f"({100.0 * det / n:.0f} %): {why}")
+    out.extend(plausibility_warnings(result, tracker.sep_range))
+    if result.kinematics.get("speed") is None and n:
+        out.append("no speed or eta: " + str(result.kinematics.get("note",
+                                                                 "not enough tracked cycles")))
+    return out
 
 
 # --------------------------------------------------------------------------------------------
@@ -304,6 +403,42 @@ def write_overlay(result: TrackResult, path: str | Path, trail_s: float = 1.0,
             bar.close()
         if writer is not None:
             writer.release()
+    return path
+
+
+def write_preview(source, calib: Calibration, cfg=None, path: str | Path = "preview.png",
+                  seeds=None, frames_tried: int = 30) -> Path:
+    """PNG of the first frames as the tracker sees them: every candidate blob with its
+    contrast and radius, the chosen pair (green) or why none was chosen, look-alikes outside
+    the container (red). ``source``: a video path or an iterable of ``(t, bgr)``."""
+    import cv2
+
+    from . import acquire
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if isinstance(source, (str, Path)):
+        with VideoReader(source) as primer:
+            prime = list(prime_frames(primer))
+    else:
+        prime = list(prime_frames(source))
+    if not prime:
+        raise ValueError("no frames for a preview")
+    tracker = link.FrameTracker(calib, cfg, seeds=seeds)
+    tracker.prime(prime)
+    shown, title = prime[0][1], "first frame"
+    blobs, choice = [], None
+    for k, (t, img) in enumerate(prime[:frames_tried]):
+        if tracker.background.ready:
+            blobs, _ = acquire.moving_blobs(img, tracker.background, calib.marker_radius_px())
+            choice = acquire.choose_pair(blobs, tracker._world, tracker.sep_range,
+                                         tracker.travel)
+            shown, title = img, f"t = {t:.3f} s: moving marker-sized blobs (contrast, radius px)"
+            if choice.head is not None:
+                break
+    if choice is None:
+        title = "no static background could be learned from the first frames"
+    cv2.imwrite(str(path), acquire.draw_preview(shown, blobs, choice, title))
     return path
 
 

@@ -47,9 +47,14 @@ class FeatureSpec:
     radius_px: float
     bed: np.ndarray = field(default_factory=lambda: GRAY_BED.copy())
     hint: np.ndarray | None = None
+    #: Feature = difference to the static background (a marker of the bed's own colour).
+    motion: bool = False
+    #: Difference to the background (grey levels) that counts as fully "marker" (motion).
+    motion_level: float = 0.0
 
     def scaled(self, factor: float) -> "FeatureSpec":
-        return FeatureSpec(self.radius_px / factor, self.bed, self.hint)
+        return FeatureSpec(self.radius_px / factor, self.bed, self.hint, self.motion,
+                           self.motion_level)
 
 
 def feature(img: np.ndarray, spec: FeatureSpec) -> np.ndarray:

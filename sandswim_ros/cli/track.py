@@ -4,6 +4,7 @@ from __future__ import annotations
 import argparse
 import logging
 import math
+import sys
 
 from ._common import add_config_arg, finite_float
 
@@ -64,6 +65,23 @@ def register(sub) -> None:
     p.add_argument("--max-gap", type=finite_float, default=None, metavar="S",
                    help="longest gap (s) that is interpolated, (0, 2]; default 0.25, and never "
                         "more than 0.15 wave cycle")
+    p.add_argument("--seed-head", type=_pixel, default=None, metavar="U,V",
+                   help="pixel position of the head marker in the first frame (optional)")
+    p.add_argument("--seed-tail", type=_pixel, default=None, metavar="U,V",
+                   help="pixel position of the tail marker in the first frame (optional)")
+    p.add_argument("--head-colour", default=None, metavar="#RRGGBB",
+                   help="optional colour hint for the head marker (else learned)")
+    p.add_argument("--tail-colour", default=None, metavar="#RRGGBB",
+                   help="optional colour hint for the tail marker (else learned)")
+    p.add_argument("--marker-diameter", type=finite_float, default=None, metavar="M",
+                   help="optional marker diameter hint (m); the size is searched 0.4-3x "
+                        "around it (default 0.02) and measured")
+    p.add_argument("--preview", action="store_true",
+                   help="only write DIR/preview.png: the first frames with every candidate "
+                        "blob, its contrast and size, and the chosen pair (or why none)")
+    p.add_argument("--strict", action="store_true",
+                   help="exit with status 3 when a marker has no usable track (a position in "
+                        "fewer than half of the frames)")
     p.add_argument("--no-overlay", action="store_true", help="skip overlay.mp4 (faster)")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.set_defaults(func=run)
@@ -112,7 +130,9 @@ def run(args) -> int:
 
     log = logging.getLogger("sandswim.track")
     calib = load_calibration(args.calibration)
+    _apply_hints(calib, args)
     cfg = load_config(args.config)
+    seeds = {n: s for n, s in (("head", args.seed_head), ("tail", args.seed_tail)) if s}
     params = link.TrackerParams()
     if args.max_gap is not None:
         if not 0 < args.max_gap <= 2:
@@ -120,15 +140,31 @@ def run(args) -> int:
         params.max_gap_s = args.max_gap
     progress = not args.no_progress
     out = Path(args.out)
-    if Path(args.video).suffix == ".mcap":
-        frames = lambda: bag_frames(args.video, calib)  # noqa: E731 - read twice (overlay)
+    is_bag = Path(args.video).suffix == ".mcap"
+    frames = (lambda: bag_frames(args.video, calib)) if is_bag else None  # noqa: E731
+    if seeds:
+        first = next(iter(frames())) if is_bag else None
+        if first is not None:
+            h, w = first[1].shape[:2]
+        else:
+            from tracking.video import VideoReader
+            with VideoReader(args.video) as r:
+                w, h = r.width, r.height
+        _check_seeds(seeds, w, h)
+    if args.preview:
+        png = pipeline.write_preview(frames() if is_bag else args.video, calib, cfg,
+                                     out / "preview.png", seeds=seeds)
+        print(f"wrote {png}")
+        return 0
+    if is_bag:
         bar = None
         if progress:
             from tqdm import tqdm
             bar = tqdm(desc="track", unit="frame")
         try:
             result = pipeline.track_sequence(frames(), calib, cfg, params, source=str(args.video),
-                                             progress=bar, start_time=args.start_time)
+                                             progress=bar, start_time=args.start_time,
+                                             prime=frames(), seeds=seeds)
         finally:
             if bar is not None:
                 bar.close()
@@ -136,7 +172,7 @@ def run(args) -> int:
                                        progress=progress, frames=frames())
     else:
         result = pipeline.track_video(args.video, calib, cfg, params, progress=progress,
-                                      start_time=args.start_time)
+                                      start_time=args.start_time, seeds=seeds)
         paths = pipeline.write_outputs(result, out, overlay=not args.no_overlay,
                                        progress=progress)
     if args.bag:
@@ -161,8 +197,52 @@ def run(args) -> int:
         print(f"kinematics: {kin.get('note', 'not available')}")
     for w in result.warnings:
         print(f"warning: {w}")
+    if result.warnings and "preview" not in paths:
+        paths["preview"] = pipeline.write_preview(frames() if is_bag else args.video, calib, cfg,
+                                                  out / "preview.png", seeds=seeds)
     print("wrote " + ", ".join(str(p) for p in paths.values()))
+    if args.strict:
+        n = max(len(result.times), 1)
+        for name, st in (("head", result.head_status), ("tail", result.tail_status)):
+            usable = sum(1 for s in st if s in (link.DETECTED, link.INTERPOLATED))
+            if usable < 0.5 * n:
+                print(f"sandswim: error: --strict: the {name} marker has no usable track "
+                      f"({usable} of {n} frames)", file=sys.stderr)
+                return 3
     return 0
+
+
+def _pixel(text: str) -> tuple[float, float]:
+    """``U,V`` (pixels) for --seed-head/--seed-tail."""
+    try:
+        u, v = (float(x) for x in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: use U,V in pixels, e.g. 320,180") from None
+    if not (math.isfinite(u) and math.isfinite(v)):
+        raise argparse.ArgumentTypeError(f"{text!r}: U,V must be finite")
+    return u, v
+
+
+def _apply_hints(calib, args) -> None:
+    """Command-line marker hints into the calibration (optional; never required)."""
+    from tracking.calibration import CalibrationError, parse_colour
+
+    for name, val in (("head", args.head_colour), ("tail", args.tail_colour)):
+        if val is not None:
+            calib.marker_colors[name] = parse_colour(val, f"--{name}-colour", "command line")
+    if args.marker_diameter is not None:
+        if not 0 < args.marker_diameter < 1:
+            raise CalibrationError(f"--marker-diameter = {args.marker_diameter:g}: must be in "
+                                   "(0, 1) m")
+        calib.marker_diameter = float(args.marker_diameter)
+
+
+def _check_seeds(seeds: dict, width: int, height: int) -> None:
+    from sandswim_core.errors import UserError
+
+    for name, (u, v) in seeds.items():
+        if not (0 <= u < width and 0 <= v < height):
+            raise UserError(f"--seed-{name} {u:g},{v:g} is outside the {width}x{height} frame")
 
 
 def _fmt_counts(c: dict) -> str:

@@ -128,3 +128,63 @@ def test_track_reads_camera_images_from_a_bag(synthetic, tmp_path, capsys):
     rc = main(["track", str(empty), "--calibration", str(sv.calibration), "--out",
                str(tmp_path / "e")])
     assert rc == 2 and "no camera images" in capsys.readouterr().err
+
+
+def test_preview_shows_candidates_and_the_chosen_pair(synthetic, tmp_path, capsys):
+    sv = synthetic("plain")
+    out = tmp_path / "prev"
+    rc = main(["track", str(sv.video), "--calibration", str(sv.calibration), "--out", str(out),
+               "--config", str(_config_file(tmp_path)), "--preview"])
+    assert rc == 0
+    png = out / "preview.png"
+    img = cv2.imread(str(png))
+    assert img.shape[:2] == (360, 640)
+    assert not (out / "tracks.csv").exists()          # a preview only, no tracking
+    # The chosen pair is drawn in green around the true head and tail pixels.
+    for u, v in (sv.head_px[0], sv.tail_px[0]):
+        patch = img[int(v) - 14:int(v) + 15, int(u) - 14:int(u) + 15].reshape(-1, 3)
+        assert np.any((patch[:, 1] > 180) & (patch[:, 0] < 60) & (patch[:, 2] < 60))
+
+
+def test_seeds_start_the_track_and_bad_seeds_are_refused(synthetic, tmp_path, capsys):
+    sv = synthetic("plain")
+    out = tmp_path / "seeded"
+    h, t = sv.head_px[0], sv.tail_px[0]
+    rc = main(["track", str(sv.video), "--calibration", str(sv.calibration), "--out", str(out),
+               "--config", str(_config_file(tmp_path)), "--no-overlay", "--no-progress",
+               "--seed-head", f"{h[0] + 1.5:.1f},{h[1] - 1:.1f}",
+               "--seed-tail", f"{t[0]:.1f},{t[1]:.1f}", "--head-colour", "#eb5a28"])
+    assert rc == 0
+    rows = list(csv.DictReader((out / "tracks.csv").open()))
+    assert rows[0]["head_status"] == "detected" and rows[0]["tail_status"] == "detected"
+    assert abs(float(rows[0]["head_x"]) - sv.head[0, 0]) < 2e-3
+    capsys.readouterr()
+    rc = main(["track", str(sv.video), "--calibration", str(sv.calibration), "--out",
+               str(tmp_path / "o"), "--seed-head", "700,20"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "--seed-head 700,20 is outside the 640x360 frame" in err
+    rc = main(["track", str(sv.video), "--calibration", str(sv.calibration), "--out",
+               str(tmp_path / "o"), "--head-colour", "orange"])
+    assert rc == 2 and "--head-colour" in capsys.readouterr().err
+
+
+def test_strict_fails_when_a_marker_has_no_track(tmp_path, capsys):
+    """The bed alone: every point lost, a warning saying why, a preview, and --strict
+    exits 3 (without it, 0)."""
+    from sim_node.artificial import make_video
+    from tracking_synth import small_camera, small_config as cfg_small
+    from sim_node.render import RenderOptions
+
+    cfg = cfg_small(robot={"start": {"x": -3.0, "y": -3.0, "heading": 0.0}})
+    sv = make_video(tmp_path / "bed.mp4", cfg, small_camera(cfg), RenderOptions(seed=5),
+                    duration=0.5, speed=0.0)
+    args = ["track", str(sv.video), "--calibration", str(sv.calibration), "--out",
+            str(tmp_path / "o"), "--no-overlay", "--no-progress"]
+    assert main(args) == 0
+    text = capsys.readouterr().out
+    assert "warning: no head marker found in any frame:" in text
+    summary = json.loads((tmp_path / "o" / "summary.json").read_text())
+    assert any("no tail marker found" in w for w in summary["warnings"])
+    assert (tmp_path / "o" / "preview.png").exists()
+    assert main(args + ["--strict"]) == 3
+    assert "--strict: the head marker has no usable track" in capsys.readouterr().err
