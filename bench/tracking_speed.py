@@ -9,7 +9,10 @@ container), encodes it to MP4 (mp4v), then measures with OpenCV limited to one t
 
     .venv/bin/python bench/tracking_speed.py [--frames 200] [--hard] [--json]
 
-``--hard`` turns on uneven/flickering light, JPEG, motion blur and the tether wire. Figures
+``--hard`` turns on uneven/flickering light, JPEG, motion blur and the tether wire;
+``--independent SEED`` times an H.264 video of the independent generator
+(tests/tracking/independent_synth.py, variant SEED) instead, the tracker started as
+``sandswim track`` starts it (background learned from the first frames, not timed). Figures
 are given per wall-clock second and per CPU-second of this (single-threaded) process: on a
 shared, loaded machine the second is the fair one-core figure.
 """
@@ -42,6 +45,8 @@ def main(argv=None) -> int:
     ap.add_argument("--frames", type=int, default=200, help="frames to render and track (1 s = 100)")
     ap.add_argument("--hard", action="store_true", help="hard-case rendering options on")
     ap.add_argument("--json", action="store_true", help="print one JSON object")
+    ap.add_argument("--independent", type=int, default=None, metavar="SEED",
+                    help="time a variant of the independent generator (H.264) instead")
     args = ap.parse_args(argv)
     cv2.setNumThreads(1)
     try:  # pin to one core where the OS allows it
@@ -53,8 +58,16 @@ def main(argv=None) -> int:
     opts = RenderOptions(seed=1, light_gradient=0.4, flicker=0.1, jpeg_quality=70,
                          motion_blur=0.5, tether=True) if args.hard else RenderOptions(seed=1)
     with tempfile.TemporaryDirectory() as tmp:
-        sv = make_video(Path(tmp) / "bench.mp4", cfg, cam, opts, duration=args.frames / 100.0,
-                        speed=0.05, progress=not args.json)
+        if args.independent is not None:
+            sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests" / "tracking"))
+            import independent_synth as synth
+
+            v = synth.random_variant(args.independent, 1280, 720, args.frames / 100.0)
+            sv = synth.make(v, Path(tmp) / "bench.mp4")
+            cfg = default_config().with_changes(**synth.run_config_mapping(v))
+        else:
+            sv = make_video(Path(tmp) / "bench.mp4", cfg, cam, opts,
+                            duration=args.frames / 100.0, speed=0.05, progress=not args.json)
         calib = load_calibration(sv.calibration)
 
         t0, c0 = time.perf_counter(), time.process_time()
@@ -67,6 +80,7 @@ def main(argv=None) -> int:
             warm.update(img, t)
 
         tracker = link.FrameTracker(calib, cfg)
+        tracker.prime(frames[:300])
         per = []
         c0 = time.process_time()
         for t, img in frames:
@@ -78,6 +92,7 @@ def main(argv=None) -> int:
         detected = sum(o.status == link.DETECTED for o in obs.values())
 
         tracker = link.FrameTracker(calib, cfg)
+        tracker.prime(frames[:300])
         t0, c0 = time.perf_counter(), time.process_time()
         n = 0
         for fr in VideoReader(sv.video):
@@ -90,6 +105,7 @@ def main(argv=None) -> int:
         "resolution": [cam.width, cam.height],
         "frames": len(frames),
         "hard_case": bool(args.hard),
+        "independent_seed": args.independent,
         "opencv_threads": cv2.getNumThreads(),
         "track_fps": float(1.0 / steady.mean()),
         "track_ms_median": float(np.median(steady) * 1e3),
@@ -108,13 +124,15 @@ def main(argv=None) -> int:
     if args.json:
         print(json.dumps(out))
     else:
-        print(f"1280x720, {out['frames']} frames, one OpenCV thread{', hard case' if args.hard else ''}"
+        what = (f", independent variant {args.independent} (H.264)" if args.independent is not None
+                else ", hard case" if args.hard else "")
+        print(f"1280x720, {out['frames']} frames, one OpenCV thread{what}"
               f" (load average {out['load_average_1min']:.1f} on {out['cpu_count']} CPUs)")
         print("                  wall-clock      per CPU-second")
         print(f"  tracker alone : {out['track_fps']:8.1f} fps    {out['track_fps_cpu']:8.1f} fps  "
               f"(median {out['track_ms_median']:.2f} ms, p99 {out['track_ms_p99']:.2f} ms, "
               f"first frame {out['first_frame_ms']:.1f} ms)")
-        print(f"  decode alone  : {out['decode_fps']:8.1f} fps    {out['decode_fps_cpu']:8.1f} fps  (FFmpeg mp4v)")
+        print(f"  decode alone  : {out['decode_fps']:8.1f} fps    {out['decode_fps_cpu']:8.1f} fps  (FFmpeg)")
         print(f"  decode + track: {out['end_to_end_fps']:8.1f} fps    {out['end_to_end_fps_cpu']:8.1f} fps")
         print(f"  target        : {out['target_fps']} frames/s for the tracker")
     return 0

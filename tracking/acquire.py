@@ -73,7 +73,7 @@ class Background:
         self.min_span_s, self.min_samples = min_span_s, min_samples
         self.samples: list[tuple[float, np.ndarray]] = []
         self._median: np.ndarray | None = None
-        self._median_n = 0
+        self._new = 0                      # samples taken since the median was computed
         self.image_shape: tuple[int, int] | None = None
 
     def _small(self, img: np.ndarray) -> np.ndarray:
@@ -91,7 +91,7 @@ class Background:
         if len(self.samples) > self.keep:
             # Thin out evenly rather than forget the oldest: a long span beats a recent one.
             self.samples.pop(1 if len(self.samples) > 2 else 0)
-        self._median = None
+        self._new += 1
 
     @property
     def ready(self) -> bool:
@@ -102,10 +102,11 @@ class Background:
         """The median (uint8, reduced resolution), or None while not :attr:`ready`."""
         if not self.ready:
             return None
-        if self._median is None or self._median_n != len(self.samples):
+        # The median is costly (tens of ms per frame): recompute it after 5 new samples only.
+        if self._median is None or self._new >= 5:
             stack = np.stack([s for _, s in self.samples])
             self._median = np.median(stack, axis=0).astype(np.uint8)
-            self._median_n = len(self.samples)
+            self._new = 0
         return self._median
 
 

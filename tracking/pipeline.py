@@ -222,6 +222,8 @@ def track_sequence(frames, calib: Calibration, cfg=None, params: link.TrackerPar
 
 #: Below this fraction of frames detected a marker gets a warning that says why.
 WARN_BELOW = 0.95
+#: A track scattering more than this about a smooth path (m RMS) gets a warning.
+NOISY_TRACK_M = 0.8e-3
 
 
 def plausibility_warnings(result: TrackResult, sep_range: tuple[float, float]) -> list[str]:
@@ -245,6 +247,11 @@ def plausibility_warnings(result: TrackResult, sep_range: tuple[float, float]) -
     for name, xy, det in (("head", result.head, hd), ("tail", result.tail, td)):
         if det.sum() < 5:
             continue
+        jitter = motion.position_noise(result.times, xy, det)
+        if math.isfinite(jitter) and jitter > NOISY_TRACK_M:
+            out.append(f"{name} marker: the track scatters {1000 * jitter:.1f} mm RMS about a "
+                       "smooth path (low contrast, a marker too small in the image, or "
+                       "look-alikes nearby): positions may be off by more than that")
         outside = np.array([not inside_container(p) for p in xy[det]])
         if outside.mean() > 0.05:
             out.append(f"{name} marker: {100 * outside.mean():.0f} % of its detections map "
