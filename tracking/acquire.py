@@ -74,6 +74,8 @@ class Background:
         self.samples: list[tuple[float, np.ndarray]] = []
         self._median: np.ndarray | None = None
         self._new = 0                      # samples taken since the median was computed
+        #: Brightness of the current frame relative to the background (set per frame).
+        self.frame_gain: float | None = None
         self.image_shape: tuple[int, int] | None = None
 
     def _small(self, img: np.ndarray) -> np.ndarray:
@@ -81,6 +83,16 @@ class Background:
             return img
         h, w = img.shape[:2]
         return cv2.resize(img, (w // self.factor, h // self.factor), interpolation=cv2.INTER_AREA)
+
+    def set_frame(self, img: np.ndarray) -> None:
+        """Measure the current frame's brightness against the background (once per frame)."""
+        if self._median is None:
+            self.frame_gain = None
+            return
+        self.frame_gain = brightness_gain(self._small(img[::4, ::4]) if self.factor == 1
+                                          else self._small(img)[::4, ::4],
+                                          self._median[::4, ::4] if self.factor == 1
+                                          else self._median[::4, ::4])
 
     def offer(self, img: np.ndarray, t: float) -> None:
         """Keep ``img`` (time ``t`` s) as a sample if it is ``every_s`` after the last one."""
@@ -98,12 +110,15 @@ class Background:
         return (len(self.samples) >= self.min_samples
                 and self.samples[-1][0] - self.samples[0][0] >= self.min_span_s)
 
-    def image(self) -> np.ndarray | None:
-        """The median (uint8, reduced resolution), or None while not :attr:`ready`."""
+    def image(self, refresh: bool = True) -> np.ndarray | None:
+        """The median (uint8, reduced resolution), or None while not :attr:`ready`.
+
+        The median is costly (~0.1-1 s at 1280 x 720): it is recomputed after 5 new samples
+        only, and only when ``refresh`` (acquisition); tracking reuses the last one (the bed
+        is static)."""
         if not self.ready:
             return None
-        # The median is costly (tens of ms per frame): recompute it after 5 new samples only.
-        if self._median is None or self._new >= 5:
+        if self._median is None or (refresh and self._new >= 5):
             stack = np.stack([s for _, s in self.samples])
             self._median = np.median(stack, axis=0).astype(np.uint8)
             self._new = 0
@@ -112,7 +127,7 @@ class Background:
 
     def region(self, x0: int, y0: int, x1: int, y1: int) -> np.ndarray | None:
         """The background over full-resolution pixels [x0, x1) x [y0, y1) (upsampled)."""
-        bg = self.image()
+        bg = self.image(refresh=False)
         if bg is None:
             return None
         f = self.factor
@@ -124,13 +139,20 @@ class Background:
         return big[oy:oy + (y1 - y0), ox:ox + (x1 - x0)]
 
 
-def difference(img: np.ndarray, bg: np.ndarray) -> np.ndarray:
+def brightness_gain(img: np.ndarray, bg: np.ndarray) -> float:
+    """Factor that brings ``img`` to the background's brightness (flicker, auto exposure),
+    from the medians of sparse samples of both (the same pixels)."""
+    la, lb = float(np.median(img[::7, ::7])), float(np.median(bg[::7, ::7]))
+    return lb / la if la > 1 else 1.0
+
+
+def difference(img: np.ndarray, bg: np.ndarray, gain: float | None = None) -> np.ndarray:
     """Colour distance (float32, grey levels) of ``img`` to ``bg`` after matching their
-    brightness (flicker, auto exposure): ``|| img * gain - bg ||`` per pixel."""
+    brightness: ``|| img * gain - bg ||`` per pixel (``gain`` measured when not given)."""
+    if gain is None:
+        gain = brightness_gain(img, bg)
     a = img.astype(np.float32)
     b = bg.astype(np.float32)
-    la, lb = float(np.median(a[::5, ::5])), float(np.median(b[::5, ::5]))
-    gain = lb / la if la > 1 else 1.0
     d = a * gain - b
     if d.ndim == 2:
         return np.abs(d)

@@ -239,6 +239,7 @@ class FrameTracker:
                 if self.frame_index > 1 else (t - self._last_t) - self._frame_dt
         self._last_t = t
         self.background.offer(img, t)
+        self.background.set_frame(img)
         found: dict[str, locate.Candidate | None] = {n: None for n in NAMES}
         if self.seeds and self.frame_index == 0:
             self._start_from_seeds(img, found)

@@ -117,7 +117,7 @@ def motion_support(diff: np.ndarray, radius_px: float, level: float = 0.0) -> np
     is the geometric centre, not pulled towards its dark or bright side), and opened, so the
     thin mast and tether wire drop out."""
     d = cv2.GaussianBlur(diff, (0, 0), max(0.5, 0.25 * radius_px))
-    hi = float(np.percentile(d, 99.5)) if d.size else 0.0
+    hi = float(d.max()) if d.size else 0.0
     # Half the window's high level, but never below the marker's own (learned) level: a
     # window without the marker must not turn codec noise into a "marker".
     level = max(0.5 * hi, level, MOTION_LEVEL)
@@ -162,7 +162,8 @@ def locate_roi(frame: np.ndarray, centre: np.ndarray, half: int, spec: preproces
 
         bg = background.region(x0, y0, x1, y1)
         if bg is not None and bg.shape[:2] == (y1 - y0, x1 - x0):
-            roi = motion_support(difference(roi, preprocess.downsample(bg, fac)),
+            roi = motion_support(difference(roi, preprocess.downsample(bg, fac),
+                                            background.frame_gain),
                                  sp.radius_px, sp.motion_level)
     if feat is None:
         feat = preprocess.feature(roi, sp)
