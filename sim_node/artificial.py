@@ -15,6 +15,7 @@ import cv2
 import numpy as np
 
 from sandswim_core.kinematics import chain_vertices, segment_headings
+from sandswim_core.wave import eq3, ramp_duration, smoothstep
 from tracking.camera import Camera
 from tracking.mp4times import set_frame_times
 
@@ -28,17 +29,15 @@ def wave_poses(cfg, times: np.ndarray, speed: float, heading: float | None = Non
     The joint angles follow Eq. 3 with ``cfg.wave``; the body position (centroid of the segment
     centres) starts at ``cfg.robot.start`` and moves at ``speed`` m/s along ``heading`` (rad,
     default the start heading); the body heading (mean segment heading) stays constant. With
-    ``ramp`` the amplitude ramps up linearly over ``wave.ramp_cycles``.
+    ``ramp`` the amplitude ramps up over ``wave.ramp_cycles`` as the controller's does.
     """
     w, r = cfg.wave, cfg.robot
     heading = r.start.heading if heading is None else heading
     times = np.asarray(times, dtype=float)
-    i = np.arange(1, w.motors + 1)
-    amp = np.full_like(times, w.amplitude)
-    if ramp and w.ramp_cycles > 0:
-        amp = w.amplitude * np.clip(times * w.frequency / w.ramp_cycles, 0.0, 1.0)
-    beta = amp[:, None] * np.sin(2 * np.pi * w.periods * i[None, :] / w.motors
-                                 - 2 * np.pi * w.frequency * times[:, None])
+    beta = eq3(times, w.motors, w.periods, w.frequency, w.amplitude)
+    if ramp and w.ramp_cycles > 0:   # the controller's ramp (sandswim_core.wave)
+        ramp_s = ramp_duration(w.frequency, w.ramp_cycles)
+        beta = beta * np.array([smoothstep(t / ramp_s) for t in times])[:, None]
     verts = chain_vertices(beta, r.segment_length)                   # T x (N+2) x 2
     centres = 0.5 * (verts[:, 1:] + verts[:, :-1])                    # T x (N+1) x 2
     heads = segment_headings(beta)                                   # T x (N+1)

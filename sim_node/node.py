@@ -57,6 +57,10 @@ HISTORY_S = 2.0
 MAX_RENDER_BATCH = 3
 
 
+#: Wall time (ns) for a command to come back through controller, bridge, pty and emulator
+#: after a /clock message (two 20 ms emulator periods): lock step with serial input.
+SERIAL_ROUND_TRIP_NS = 40_000_000
+
 #: Niceness of the simulator's physics and renderer (see SimNode.__init__).
 SIM_NICE = 5
 
@@ -144,6 +148,7 @@ class SimNode(Node):
         self._wait_since: float | None = None
         self.finished = False
         self.stop_reason = ""      # why the simulation ended early (the container's wall)
+        self._frame_out_ns = 0     # monotonic ns when the last frame's samples were published
         self._ready = False
 
         q = T.qos_for
@@ -231,7 +236,12 @@ class SimNode(Node):
                 t = max(t, now - self._wall0)
             self._cmd_t.append(t)
             self._cmd.append(np.asarray(positions, dtype=float))
-            self._n_cmd += 1
+            # On sim time the emulator repeats the last frame every 20 ms of wall time: only a
+            # frame produced a serial round trip after the last /clock carries the controller's
+            # answer to it (lock step); earlier ones are the previous command again.
+            if not (self.mode == "fast" and t_mono_ns is not None
+                    and t_mono_ns < self._frame_out_ns + SERIAL_ROUND_TRIP_NS):
+                self._n_cmd += 1
             while self._cmd_t and self._cmd_t[0] < t - HISTORY_S and len(self._cmd_t) > 1:
                 self._cmd_t.popleft()
                 self._cmd.popleft()
@@ -299,6 +309,7 @@ class SimNode(Node):
             # falling further behind: only the newest image of a late batch is rendered.
             render = n <= MAX_RENDER_BATCH or k == n - 1
             self._publish_sample({key: v[k:k + 1] for key, v in s.items()}, k, render=render)
+        self._frame_out_ns = time.monotonic_ns()   # this frame's /clock is out
         if s["t"].size:
             self._next_out = float(s["t"][-1]) + self.out_dt
             pose = s["segment_pose"][-1]

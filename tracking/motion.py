@@ -17,18 +17,8 @@ import math
 
 import numpy as np
 
-from sandswim_core.kinematics import chain_vertices, cycle_shape
-
-
-def config_wavelength(cfg, samples: int = 50) -> float:
-    """lambda (m) of the commanded wave shape over one cycle (CONTRACT §2)."""
-    w = cfg.wave
-    i = np.arange(1, w.motors + 1)
-    ts = np.arange(samples) / (samples * w.frequency)
-    beta = w.amplitude * np.sin(2 * np.pi * w.periods * i[None, :] / w.motors
-                                - 2 * np.pi * w.frequency * ts[:, None])
-    verts = chain_vertices(beta, cfg.robot.segment_length)
-    return float(cycle_shape(verts, w.periods)["wavelength"])
+from sandswim_core.measures import wave_efficiency
+from sandswim_core.wave import commanded_wavelength
 
 
 def _interp(t: np.ndarray, y: np.ndarray, valid: np.ndarray, at: float, max_dt: float) -> float:
@@ -69,7 +59,7 @@ def analyse(t: np.ndarray, head: np.ndarray, tail: np.ndarray, head_ok: np.ndarr
     t = np.asarray(t, float)
     f = float(cfg.wave.frequency)
     period = 1.0 / f
-    lam = config_wavelength(cfg)
+    lam = commanded_wavelength(cfg)
     t0 = float(t[0] + cfg.wave.ramp_cycles * period) if start_time is None else float(start_time)
     both = np.asarray(head_ok) & np.asarray(tail_ok)
     body = 0.5 * (np.asarray(head) + np.asarray(tail))
@@ -98,7 +88,7 @@ def analyse(t: np.ndarray, head: np.ndarray, tail: np.ndarray, head_ok: np.ndarr
         entry = {"cycle": k + 1, "t_start": float(bounds[k]), "t_end": float(bounds[k + 1])}
         if np.all(np.isfinite(a)) and np.all(np.isfinite(b)):
             v = float(np.dot(b - a, u) / period)
-            entry.update(speed=v, eta=v / (f * lam))
+            entry.update(speed=v, eta=wave_efficiency(v, f, lam))
         else:
             entry.update(speed=None, eta=None)
         for name, xy, ok in (("head", head, head_ok), ("tail", tail, tail_ok)):
@@ -124,7 +114,7 @@ def analyse(t: np.ndarray, head: np.ndarray, tail: np.ndarray, head_ok: np.ndarr
         speeds = np.array([c["speed"] for c in good])
         err_cyc = float(speeds.std(ddof=1) / math.sqrt(len(speeds))) if len(speeds) >= 2 else 0.0
         speed_err = float(math.hypot(err_pos, err_cyc))
-        out.update(speed=speed, speed_err=speed_err, eta=speed / (f * lam),
+        out.update(speed=speed, speed_err=speed_err, eta=wave_efficiency(speed, f, lam),
                    eta_err=speed_err / (f * lam), heading=heading,
                    cycles_used=int(k1 - k0), position_noise=noise)
     else:

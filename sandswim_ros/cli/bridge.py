@@ -39,6 +39,7 @@ def register(sub) -> None:
 
 def run(args) -> int:
     import rclpy
+    from rclpy.exceptions import ParameterException
 
     from sandswim_core.config import load_config
     from sandswim_core.errors import UserError
@@ -55,8 +56,8 @@ def run(args) -> int:
                                mcu_failsafe=args.mcu_failsafe,
                                realtime_priority=args.realtime_priority,
                                publish_joint_states=not args.no_joint_states)
-    except ValueError as exc:  # a parameter out of its declared range
+    except (ValueError, ParameterException) as exc:  # a parameter out of its declared range
         rclpy.try_shutdown()
-        raise UserError(str(exc)) from None
+        raise UserError(str(exc).splitlines()[0]) from None
     run_nodes([node])
     return 0

@@ -13,6 +13,9 @@ on Ctrl-C (or after --duration):
                   -> simulated robot (RFT) -> rendered overhead camera -> tracker  [-> recorder]
                   (hardware in the loop: the same bytes a real microcontroller gets); with
                   --direct the simulated robot takes /joint_commands itself (no bridge).
+                  With --physics dem --bed BED.npz the robot swims in the DEM bed, slower than
+                  real time: the graph runs on simulated time (/clock, lock step), the same
+                  topics as with RFT.
   --robot serial  controller -> servo bridge -> --port (the physical robot's microcontroller)
                   [-> tracker on /camera/image_raw when --calibration is given] [-> recorder]
 
@@ -62,6 +65,13 @@ def register(sub) -> None:
                    help="run the whole graph in ROS namespace NS (e.g. robot1: "
                         "/robot1/joint_commands, ...), so a second graph can run beside it; "
                         "the recording stores the contract names")
+    p.add_argument("--physics", choices=("rft", "dem"), default=None,
+                   help="with --robot sim: the physics backend (default: medium.model of the "
+                        "config). dem runs the whole graph on simulated time (/clock): the "
+                        "simulator, controller and tracker follow it, the bridge and emulator "
+                        "keep their 20 ms wall-clock frames")
+    p.add_argument("--bed", metavar="BED.npz", default=None,
+                   help="with --physics dem: the prepared bed (python -m sim_node.dem.prepare)")
     p.add_argument("--link-timeout", type=finite_float, default=10.0, metavar="S",
                    help="give up when the serial link is not up after S s (default 10)")
     p.add_argument("--ready-timeout", type=finite_float, default=180.0, metavar="S",
@@ -97,9 +107,15 @@ def build_nodes(args, cfg_path: str, workdir):
     listeners = 0  # subscribers of /joint_commands the controller waits for
     calibration = args.calibration
     wait = args.ready_timeout
+    sim_time = args.robot == "sim" and args.physics == "dem"
+    clock_args = ["--use-sim-time"] if sim_time else []
     if args.robot == "sim":
         link = Path(workdir) / "mcu"
-        sim_args = ["sim-robot", *cfg_args, "--mode", "realtime"]
+        sim_args = ["sim-robot", *cfg_args, "--mode", "fast" if sim_time else "realtime"]
+        if args.physics:
+            sim_args += ["--physics", args.physics]
+        if args.bed:
+            sim_args += ["--bed", args.bed]
         for e in args.effect:
             sim_args += ["--effect", e]
         if not args.no_camera:
@@ -111,9 +127,13 @@ def build_nodes(args, cfg_path: str, workdir):
             sim_args += ["--input", "serial", "--serial-link", str(link)]
             nodes.append(NodeProcess("sim_robot", sim_args, wait))
             # the simulator is the robot here: it alone publishes /joint_states (CONTRACT §3)
+            # On simulated time a frame of DEM takes seconds of wall time: the commands are not
+            # stale then, so the bridge's wall-clock staleness check is off (its heartbeat
+            # keeps the emulator's watchdog fed).
+            stale = ["--stale-after", "60"] if sim_time else []
             nodes.append(NodeProcess("servo_bridge", ["bridge", *cfg_args, "--port", str(link),
-                                                      "--no-joint-states"], args.link_timeout,
-                                     nice=FRAME_NICE))
+                                                      "--no-joint-states", *stale],
+                                     args.link_timeout, nice=FRAME_NICE))
         listeners += 1
     else:
         if not args.port:
@@ -122,13 +142,13 @@ def build_nodes(args, cfg_path: str, workdir):
                                  args.link_timeout, nice=FRAME_NICE))
         listeners += 1
     if calibration:
-        nodes.append(NodeProcess("tracker", ["track-live", "--calibration", calibration, *cfg_args],
-                                 wait, nice=HEAVY_NICE))
+        nodes.append(NodeProcess("tracker", ["track-live", "--calibration", calibration, *cfg_args,
+                                             *clock_args], wait, nice=HEAVY_NICE))
     if args.record:
         nodes.append(NodeProcess("recorder", ["record", "--force", args.record], wait,
                                  nice=HEAVY_NICE))
         listeners += 1
-    nodes.append(NodeProcess("controller", ["controller", *cfg_args,
+    nodes.append(NodeProcess("controller", ["controller", *cfg_args, *clock_args,
                                             "--wait-for-subscribers", str(listeners)], wait,
                                  nice=FRAME_NICE))
     return nodes
@@ -151,8 +171,14 @@ def run(args) -> int:
     log = logging.getLogger("sandswim.run")
     cfg = load_config(args.config)
     check_wave(cfg.wave, cfg.servo)          # refuse before starting anything
-    if args.robot == "serial" and (args.direct or args.effect):
-        raise UserError("--direct and --effect apply to --robot sim only")
+    if args.robot == "serial" and (args.direct or args.effect or args.physics or args.bed):
+        raise UserError("--direct, --effect, --physics and --bed apply to --robot sim only")
+    if args.bed and args.physics != "dem":
+        raise UserError("--bed applies to --physics dem only")
+    if args.physics == "dem" and args.effect:
+        raise UserError("effects are not modelled with --physics dem (use --physics rft)")
+    if args.robot == "sim":
+        args.physics = args.physics or cfg.medium.model
     ns_args = namespace_args(args.namespace)
     if args.record and Path(args.record).exists():
         raise UserError(f"{args.record} exists: choose another name (nothing was overwritten)")

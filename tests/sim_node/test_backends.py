@@ -148,3 +148,45 @@ def test_sim_robot_command_refuses_dem_without_a_bed(tmp_path, ros_env):
                          capture_output=True, text=True, timeout=60)
     assert res.returncode == 2, res.stdout + res.stderr
     assert "needs a prepared bed" in res.stderr and "Traceback" not in res.stderr
+
+
+@pytest.mark.ros
+@pytest.mark.slow
+def test_run_graph_on_the_dem_backend_under_sim_time(small_cfg, small_bed, tmp_path, ros_env):
+    """`sandswim run --robot sim --physics dem`: controller, bridge, serial bytes, emulator, DEM
+    robot, rendered camera, tracker and recorder as separate processes, the simulator setting
+    the time on /clock; the recording holds the RFT graph's topics, stamped on that clock."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from sandswim_ros.bag import BagReader
+
+    cfg_path = tmp_path / "small.yaml"
+    cfg_path.write_text(small_cfg.with_changes(camera={"fps": 100}, wave={"amplitude": 0.5}).to_yaml())
+    bag = tmp_path / "dem.mcap"
+    exe = str(Path(sys.executable).with_name("sandswim"))
+    res = subprocess.run([exe, "run", "--robot", "sim", "--physics", "dem", "--bed", str(small_bed),
+                          "--config", str(cfg_path), "--image-size", "320x180",
+                          "--record", str(bag), "--duration", "25"], env=ros_env,
+                         capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stdout[-2000:] + res.stderr[-2000:]
+    topics = BagReader(bag).topics()
+    for name in ("/clock", "/joint_commands", "/servo_frames", "/joint_states",
+                 "/sim/segment_poses", "/sim/body_pose", "/camera/image_raw",
+                 "/sandswim/run_config"):
+        assert topics.get(name, (None, 0))[1] > 0, f"{name} missing from the recording: {topics}"
+    r = BagReader(bag)
+    clock = np.array([m.clock.sec + 1e-9 * m.clock.nanosec for _, m, _ in r.messages(["/clock"])])
+    assert clock.size >= 3 and np.all(np.diff(clock) > 0)
+    assert clock[-1] < 5.0          # simulated time, not the wall clock's epoch
+    # the commands are stamped on the simulator's clock, each 20 ms frame of it in order
+    cmd = np.array([m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec
+                    for _, m, _ in r.messages(["/joint_commands"])])
+    assert cmd.size >= 2 and cmd[-1] <= clock[-1] + 0.021
+    np.testing.assert_allclose(np.diff(cmd), 0.02, atol=1e-6)
+    # the wave reached the DEM robot's joints through the serial link
+    joints = np.array([m.position for _, m, _ in r.messages(["/joint_states"])])
+    assert joints.shape[1] == 2 and np.abs(joints).max() > 1e-3
+    logs = bag.with_suffix("").parent / (bag.stem + "-logs")
+    assert "Traceback" not in "".join(p.read_text() for p in logs.glob("*.log"))
