@@ -77,7 +77,7 @@ def configure(cfg, param: str, value: float, hold: str = "amplitude-ratio"):
             return cfg.with_changes(robot={"segments": n}, wave={"motors": n - 1})
         if hold != "amplitude-ratio":
             raise UserError(f"--hold {hold!r}: must be amplitude-ratio or beta0")
-        from controller.shape import amplitude_for_ratio, amplitude_ratio
+        from sandswim_core.wave import amplitude_for_ratio, amplitude_ratio
         ratio = amplitude_ratio(cfg.wave.amplitude, cfg.wave.motors, cfg.wave.periods)
         try:
             beta0 = amplitude_for_ratio(ratio, n - 1, cfg.wave.periods)

@@ -41,7 +41,7 @@ def test_segments_sweep_holds_the_amplitude_ratio():
     """--param segments keeps A/lambda (beta0 solved per N): a 15-segment body swims forward
     at the 7-segment body's A/lambda. Holding beta0 instead (--hold beta0) bends it too
     little per length, and it swims backwards (eta -0.19: the defect this guards against)."""
-    from controller.shape import amplitude_ratio
+    from sandswim_core.wave import amplitude_ratio
     from sandswim_core.config import load_config
     from sandswim_ros.cli.sweep import configure, run_one
 

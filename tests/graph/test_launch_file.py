@@ -54,12 +54,23 @@ def launch_module(monkeypatch):
     return module
 
 
+def _report_ready(path) -> None:
+    import json
+    import time
+
+    with open(path, "w") as fh:
+        json.dump({"state": "ready", "detail": "test", "t": time.time()}, fh)
+
+
 def _run(description, values, ready_after: dict):
     """Step the description as the launch service does; returns the commands started, and
-    records how many times each readiness wait was polled."""
+    records how many times a readiness wait was polled. A started node reports ready (into the
+    file the launch gave it) at once, or after ``ready_after[name]`` polls."""
+    from sandswim_ros.readiness import ENV
+
     _Config.values = dict(values)
     started, queue = [], [a for a in description if type(a).__name__ == "OpaqueFunction"]
-    polls = 0
+    polls, pending = 0, {}
     while queue:
         action = queue.pop(0)
         kind = type(action).__name__
@@ -67,44 +78,68 @@ def _run(description, values, ready_after: dict):
             queue.extend(action.kwargs["function"](None))
         elif kind == "TimerAction":
             polls += 1
-            for name, left in ready_after.items():   # time passes: the node gets ready
-                ready_after[name] = left - 1
+            for name in list(pending):   # time passes: the node gets ready
+                ready_after[name] -= 1
+                if ready_after[name] <= 0:
+                    _report_ready(pending.pop(name))
             queue.extend(action.kwargs["actions"])
         elif kind == "ExecuteProcess":
-            started.append((action.kwargs["name"], action.kwargs["cmd"][1:]))
+            name = action.kwargs["name"]
+            started.append((name, action.kwargs["cmd"][1:]))
+            path = action.kwargs["additional_env"].get(ENV)
+            if path and ready_after.get(name, 0) > 0:
+                pending[name] = path
+            elif path:
+                _report_ready(path)
     return started, polls
 
 
-def test_launch_starts_the_run_node_list_in_order(launch_module, tmp_path, monkeypatch):
+def test_launch_starts_the_run_node_list_in_order(launch_module, tmp_path):
     from sandswim_ros.cli.run import build_nodes, namespace_args
 
     ready_after = {"sim_robot": 3}
-    real_build = build_nodes
-
-    def build(args, cfg_path, workdir):
-        nodes = real_build(args, cfg_path, workdir)
-        for n in nodes:   # readiness the stand-in clock controls: ready after 3 polls
-            if callable(getattr(n, "ready", None)):
-                n.ready = lambda name=n.name: ready_after[name] <= 0
-        return nodes
-
-    monkeypatch.setattr("sandswim_ros.cli.run.build_nodes", build)
     values = {k: d for k, (d, _) in launch_module.ARGUMENTS.items()}
     values.update(robot="sim", namespace="robot1", record=str(tmp_path / "r.mcap"))
     started, polls = _run(launch_module.generate_launch_description(), values, ready_after)
     names = [n for n, _ in started]
     assert names == ["run_config", "sim_robot", "servo_bridge", "tracker", "recorder", "controller"]
-    assert polls == 3                       # the bridge waited for the simulator's serial link
+    assert polls == 3                       # the bridge waited for the simulator's readiness
     ns = namespace_args("robot1")
     assert all(cmd[-len(ns):] == ns for _, cmd in started)
     # the same commands sandswim run builds (paths in the launch's own work directory)
     cfg_path = started[0][1][started[0][1].index("--config") + 1]
-    want = real_build(SimpleNamespace(robot="sim", port=None, record=values["record"], direct=False,
-                                      no_camera=False, image_size="640x360", calibration=None,
-                                      effect=[], log_dir=None, ready_timeout=180.0,
-                                      link_timeout=10.0), cfg_path, str(tmp_path / "unused"))
+    want = build_nodes(SimpleNamespace(robot="sim", port=None, record=values["record"], direct=False,
+                                       no_camera=False, image_size="640x360", calibration=None,
+                                       effect=[], physics="rft", bed=None, log_dir=None,
+                                       ready_timeout=180.0, link_timeout=10.0),
+                       cfg_path, str(tmp_path / "unused"))
     strip = lambda cmd: [a for a in cmd if "sandswim-launch-" not in a and "unused" not in a]  # noqa: E731
     assert [strip(c[:-len(ns)]) for _, c in started[1:]] == [strip(n.args) for n in want]
+
+
+def test_launch_stops_on_a_node_that_failed(launch_module, tmp_path):
+    """A node that reports ``failed`` (e.g. a serial port that does not exist) stops the launch
+    with its reason, instead of starting the rest."""
+    import json
+
+    values = {k: d for k, (d, _) in launch_module.ARGUMENTS.items()}
+    values.update(robot="sim")
+    _Config.values = dict(values)
+    queue = [a for a in launch_module.generate_launch_description()
+             if type(a).__name__ == "OpaqueFunction"]
+    from sandswim_ros.readiness import ENV
+
+    with pytest.raises(RuntimeError, match="sim_robot failed: no kernels"):
+        while queue:
+            action = queue.pop(0)
+            kind = type(action).__name__
+            if kind == "OpaqueFunction":
+                queue.extend(action.kwargs["function"](None))
+            elif kind == "TimerAction":
+                queue.extend(action.kwargs["actions"])
+            elif kind == "ExecuteProcess" and action.kwargs["name"] == "sim_robot":
+                with open(action.kwargs["additional_env"][ENV], "w") as fh:
+                    json.dump({"state": "failed", "detail": "no kernels", "t": 0.0}, fh)
 
 
 def test_launch_refuses_a_bad_flag(launch_module):

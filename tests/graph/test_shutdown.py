@@ -17,6 +17,7 @@ import pytest
 BUSY_NODE = textwrap.dedent("""
     import sys
     import threading
+    import time
 
     from rclpy.node import Node
     from std_msgs.msg import UInt16MultiArray
@@ -57,6 +58,9 @@ BUSY_NODE = textwrap.dedent("""
             rclpy.spin(node)
         except (KeyboardInterrupt, ExternalShutdownException):
             pass
+        # whatever a node does between the signal and stopping its threads (here 0.2 s, so a
+        # loaded machine cannot hide the window) it does with the context already gone
+        time.sleep(0.2)
         node.destroy_node()
     else:
         init_ros()
