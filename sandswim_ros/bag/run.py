@@ -9,7 +9,7 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any, Callable, Iterator
 
 import numpy as np
 
@@ -51,20 +51,55 @@ class RunData:
         """``(t_s, image)`` for every camera frame: BGR (H, W, 3) or mono (H, W) uint8."""
         if self.image_topic is None:
             return iter(())
-        return _iter_images(self.path, self.image_topic, self.t0_ns)
+        return camera_frames(self.path, self.image_topic, self.t0_ns)
 
 
 def _stamp_ns(msg) -> int:
     return int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
 
 
-def _iter_images(path: Path, topic: str, t0_ns: int):
+def camera_topic(topics: dict) -> str | None:
+    """The camera topic of a bag's ``topics`` ({name: (type, count)}): raw images preferred
+    over compressed ones; None when it has neither."""
+    return next((t for t in (T.CAMERA_IMAGE, T.CAMERA_COMPRESSED) if topics.get(t, ("", 0))[1]),
+                None)
+
+
+def camera_frames(path, topic: str | None = None, t0_ns: int = 0,
+                  check: Callable[[np.ndarray], None] | None = None):
+    """``(t_s, image)`` of the camera frames in a bag, in stamp order: times (s) from ``t0_ns``,
+    BGR (H, W, 3) or mono (H, W) uint8. ``topic`` None: :func:`camera_topic` (BagTopicError
+    when there is none). A frame not newer than the one before, or one that does not decode,
+    is skipped with a warning (the rest of the recording is still worth tracking); ``check``
+    is called on each image (e.g. the calibration's image size) and may raise."""
+    import logging
+
     from sandswim_ros.msgconv import compressed_image_array, image_array
 
-    decode = compressed_image_array if topic == T.CAMERA_COMPRESSED else image_array
+    log = logging.getLogger("sandswim.bag")
     with BagReader(path) as reader:
+        topic = topic or camera_topic(reader.topics())
+        if topic is None:
+            raise BagTopicError(f"{path}: no camera images ({T.CAMERA_IMAGE} or "
+                                f"{T.CAMERA_COMPRESSED}); topics: "
+                                f"{', '.join(sorted(reader.topics())) or 'none'}")
+        decode = compressed_image_array if topic == T.CAMERA_COMPRESSED else image_array
+        last = None
         for _, msg, _ in reader.messages([topic]):
-            yield (_stamp_ns(msg) - t0_ns) / 1e9, decode(msg)
+            ns = _stamp_ns(msg)
+            if last is not None and ns <= last:
+                log.warning("%s: image stamped %d ns is not after the previous one; skipped",
+                            path, ns)
+                continue
+            try:
+                img = decode(msg)
+            except ValueError as exc:
+                log.warning("%s: undecodable image at %d ns (%s); skipped", path, ns, exc)
+                continue
+            if check is not None:
+                check(img)
+            last = ns
+            yield (ns - t0_ns) / 1e9, img
 
 
 def _joint_series(reader: BagReader, topic: str, names: list[str] | None, field_: str = "position"):
@@ -105,8 +140,7 @@ def load_run(path: str | os.PathLike, require_tracking: bool = True) -> RunData:
         topics = reader.topics()
         missing = [t for t in (T.RUN_CONFIG, T.JOINT_COMMANDS) if topics.get(t, ("", 0))[1] == 0]
         has_tracking = all(topics.get(t, ("", 0))[1] > 0 for t in (T.TRACKING_HEAD, T.TRACKING_TAIL))
-        image_topic = next((t for t in (T.CAMERA_IMAGE, T.CAMERA_COMPRESSED)
-                            if topics.get(t, ("", 0))[1] > 0), None)
+        image_topic = camera_topic(topics)
         if require_tracking and not has_tracking and image_topic is None:
             missing.append(f"{T.TRACKING_HEAD} + {T.TRACKING_TAIL} or {T.CAMERA_IMAGE}")
         if missing:

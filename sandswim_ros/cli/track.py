@@ -250,38 +250,13 @@ def _fmt_counts(c: dict) -> str:
 
 
 def bag_frames(path, calib=None):
-    """``(t_s, bgr)`` of the camera images in an MCAP bag, in stamp order (raw images preferred
-    over compressed ones; a frame not newer than the previous one is skipped)."""
-    from sandswim_core.errors import UserError
-    from sandswim_ros.bag import BagReader
-    from sandswim_ros.msgconv import compressed_image_array, image_array, stamp_to_ns
-    from sandswim_ros.topics import CAMERA_COMPRESSED, CAMERA_IMAGE
+    """``(t_s, bgr)`` of the camera images in a bag (:func:`sandswim_ros.bag.run.camera_frames`),
+    each checked against the calibration's image size."""
+    from sandswim_ros.bag.run import camera_frames
 
-    log = logging.getLogger("sandswim.track")
-    with BagReader(path) as reader:
-        topics = reader.topics()
-        topic = next((t for t in (CAMERA_IMAGE, CAMERA_COMPRESSED) if topics.get(t, ("", 0))[1]),
-                     None)
-        if topic is None:
-            raise UserError(f"{path}: no camera images ({CAMERA_IMAGE} or {CAMERA_COMPRESSED}) "
-                            f"to track; topics: {', '.join(sorted(topics)) or 'none'}")
-        decode = image_array if topic == CAMERA_IMAGE else compressed_image_array
-        last = None
-        for _, msg, _ in reader.messages(topic):
-            ns = stamp_to_ns(msg.header.stamp)
-            if last is not None and ns <= last:
-                log.warning("%s: image stamped %d ns is not after the previous one; skipped",
-                            path, ns)
-                continue
-            try:
-                img = decode(msg)
-            except ValueError as exc:
-                log.warning("%s: undecodable image at %d ns (%s); skipped", path, ns, exc)
-                continue
-            if calib is not None:
-                calib.check_image_size(img.shape[1], img.shape[0], f"the images in {path}")
-            last = ns
-            yield ns * 1e-9, img
+    check = None if calib is None else (
+        lambda img: calib.check_image_size(img.shape[1], img.shape[0], f"the images in {path}"))
+    return camera_frames(path, check=check)
 
 
 def write_bag(result, path, cfg, stamp_offset: float = 0.0):
