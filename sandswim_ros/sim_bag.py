@@ -309,3 +309,30 @@ def write_sim_bag(path: Path, res, commands_t, commands, config_yaml: str, camer
         for topic, stamps, payloads in streams:
             w.write_bulk(topic, T.TOPICS[topic].type, payloads, stamps)
     return counts
+
+
+def write_tracks_bag(result, path, cfg, stamp_offset: float = 0.0):
+    """Write the tracks (every frame with a position) and the run config into an MCAP bag.
+
+    ``result``: a :class:`tracking.pipeline.TrackResult` (times s, head/tail m, marker height);
+    stamps are its times plus ``stamp_offset`` (s). No ROS needed: ``track`` works without the
+    wheels.
+    """
+    import numpy as np
+
+    from sandswim_ros.bag import BagWriter
+    from sandswim_ros.topics import RUN_CONFIG, TOPICS, TRACKING_HEAD, TRACKING_TAIL
+
+    path = Path(path)
+    z = result.marker_height
+    ns = np.round((np.asarray(result.times, dtype=float) + stamp_offset) * 1e9).astype(np.int64)
+    t0 = int(ns[0]) if ns.size else 0
+    with BagWriter(path) as w:
+        w.write_raw(RUN_CONFIG, TOPICS[RUN_CONFIG].type, string_cdr(cfg.to_yaml()), t0)
+        for topic, xy in ((TRACKING_HEAD, np.asarray(result.head, float).reshape(-1, 2)),
+                          (TRACKING_TAIL, np.asarray(result.tail, float).reshape(-1, 2))):
+            ok = np.isfinite(xy).all(axis=1)
+            payloads = point_stamped_layout().fill_array(
+                ns[ok], x=xy[ok, 0], y=xy[ok, 1], z=np.full(int(ok.sum()), float(z)))
+            w.write_bulk(topic, TOPICS[topic].type, payloads, ns[ok])
+    return path

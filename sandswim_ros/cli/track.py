@@ -176,7 +176,9 @@ def run(args) -> int:
         paths = pipeline.write_outputs(result, out, overlay=not args.no_overlay,
                                        progress=progress)
     if args.bag:
-        paths["bag"] = write_bag(result, args.bag, cfg, args.stamp_offset)
+        from sandswim_ros.sim_bag import write_tracks_bag
+
+        paths["bag"] = write_tracks_bag(result, args.bag, cfg, args.stamp_offset)
     for w in result.warnings:
         log.warning("%s", w)
     summary = result.summary()
@@ -259,32 +261,4 @@ def bag_frames(path, calib=None):
     return camera_frames(path, check=check)
 
 
-def write_bag(result, path, cfg, stamp_offset: float = 0.0):
-    """Write the tracks (every frame with a position) and the run config into an MCAP bag.
-
-    Encoded by :mod:`sandswim_ros.sim_bag` (no ROS needed: ``track`` works without the wheels).
-    """
-    from pathlib import Path
-
-    import numpy as np
-
-    from sandswim_ros.bag import BagWriter
-    from sandswim_ros.sim_bag import point_stamped_layout, string_cdr
-    from sandswim_ros.topics import RUN_CONFIG, TOPICS, TRACKING_HEAD, TRACKING_TAIL
-
-    path = Path(path)
-    z = result.marker_height
-    ns = np.round((np.asarray(result.times, dtype=float) + stamp_offset) * 1e9).astype(np.int64)
-    t0 = int(ns[0]) if ns.size else 0
-    with BagWriter(path) as w:
-        w.write_raw(RUN_CONFIG, TOPICS[RUN_CONFIG].type, string_cdr(cfg.to_yaml()), t0)
-        for topic, xy in ((TRACKING_HEAD, np.asarray(result.head, float).reshape(-1, 2)),
-                          (TRACKING_TAIL, np.asarray(result.tail, float).reshape(-1, 2))):
-            ok = np.isfinite(xy).all(axis=1)
-            payloads = point_stamped_layout().fill_array(
-                ns[ok], x=xy[ok, 0], y=xy[ok, 1], z=np.full(int(ok.sum()), float(z)))
-            w.write_bulk(topic, TOPICS[topic].type, payloads, ns[ok])
-    return path
-
-
-__all__ = ["register", "run", "write_bag"]
+__all__ = ["register", "run"]
