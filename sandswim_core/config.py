@@ -8,9 +8,11 @@ the allowed range, e.g. ``wave.frequency = -1.0: must be in (0, 20] Hz``.
 The schema knows every key the code reads (:data:`OPTIONAL_KEYS` lists the optional ones such
 as ``camera.height``), so a misspelt key is an error naming the closest valid one
 (``wave.frequncy: unknown key; did you mean wave.frequency?``) instead of a run that silently
-uses the default. User annotations go under an ``extra:`` mapping or in keys starting with
-``x-`` (at any level); they are kept (``RunConfig.extra`` and each section's ``extra``) and
-travel with the config on ``/sandswim/run_config``.
+uses the default. Other extra keys are allowed (CONTRACT §5): a key that is not close to any
+valid one is kept with a warning (``robot.material: not a key sandswim reads; kept as an
+annotation``). User annotations go under an ``extra:`` mapping or in keys starting with ``x-``
+(at any level), which are kept silently. All of them are kept (``RunConfig.extra`` and each
+section's ``extra``) and travel with the config on ``/sandswim/run_config``.
 
 Every component reads its parameters from here, so a run is reproduced from its config file
 (the same YAML travels in every bag on ``/sandswim/run_config``).
@@ -19,6 +21,7 @@ from __future__ import annotations
 
 import copy
 import difflib
+import logging
 import math
 from dataclasses import dataclass, field, fields
 from pathlib import Path
@@ -147,16 +150,26 @@ def is_annotation(key: Any) -> bool:
     return isinstance(key, str) and (key == "extra" or key.startswith("x-"))
 
 
+#: How alike (difflib ratio) an unknown key must be to a valid one to be taken for a misspelling
+#: of it: "frequncy" / "frequency" 0.94, "hieght" / "height" 0.83, "wav" / "wave" 0.86.
+TYPO_SIMILARITY = 0.8
+
+
 def check_annotation(section: str, key: Any, valid: list[str]) -> None:
-    """Raise ConfigError for ``key`` in ``section`` unless it is an annotation (see module doc)."""
+    """Check an unknown ``key`` of ``section``: a misspelling of a ``valid`` key raises
+    ConfigError naming it; any other key is allowed (CONTRACT §5: extra keys) with a warning,
+    annotations (see module doc) silently."""
     if is_annotation(key):
         return
     where = f"{section}.{key}" if section else str(key)
-    close = difflib.get_close_matches(str(key), valid, n=1, cutoff=0.5)
-    hint = (f"did you mean {section + '.' if section else ''}{close[0]}?" if close
-            else f"valid keys: {', '.join(valid)}")
-    raise ConfigError(f"{where}: unknown key; {hint} (annotations go under 'extra:' or in keys "
-                      "starting with 'x-')")
+    close = difflib.get_close_matches(str(key), valid, n=1, cutoff=TYPO_SIMILARITY)
+    if close:
+        raise ConfigError(f"{where}: unknown key; did you mean "
+                          f"{section + '.' if section else ''}{close[0]}? (annotations go under "
+                          "'extra:' or in keys starting with 'x-')")
+    logging.getLogger("sandswim.config").warning(
+        "%s: not a key sandswim reads (valid: %s); kept as an annotation (put it under 'extra:' "
+        "or start it with 'x-' to silence this)", where, ", ".join(valid))
 
 
 # --------------------------------------------------------------------------------------------

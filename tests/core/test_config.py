@@ -98,6 +98,17 @@ def test_misspelt_key_is_refused_naming_the_closest_valid_key(tmp_path):
         from_mapping({"wav": {"frequency": 2}})
 
 
+def test_an_extra_key_unlike_any_valid_one_is_kept_with_a_warning(caplog):
+    """CONTRACT §5 allows extra keys: one that is no misspelling is kept (and said so)."""
+    import logging
+
+    with caplog.at_level(logging.WARNING, logger="sandswim.config"):
+        cfg = from_mapping({"robot": {"material": "PLA"}, "operator": "ada"})
+    assert cfg.robot.extra == {"material": "PLA"} and cfg.extra["operator"] == "ada"
+    text = caplog.text
+    assert "robot.material: not a key sandswim reads" in text and "operator: not a key" in text
+
+
 def test_every_key_the_code_reads_is_known_and_annotations_are_kept():
     cfg = from_mapping({"camera": {"height": 1.5}, "sim": {"fine_segments": 49},
                         "servo": {"counters": 2, "gap_us": 50},
