@@ -9,12 +9,13 @@ Times in s (commands and tracking on the same clock, t = 0 at the first command)
 """
 from __future__ import annotations
 
+import copy
 import math
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from sandswim_core.config import RunConfig
+from sandswim_core.config import RunConfig, from_mapping, load_preset
 from sandswim_core.errors import UserError
 
 
@@ -120,6 +121,33 @@ def from_run_data(run, name: str | None = None, frequency: float | None = None) 
     meta = {"frequency": frequency} if frequency else {}
     return Recording(label, run.config, run.commands_t, run.commands, ht, h, tt, tl,
                      source=str(getattr(run, "path", "")), meta=meta)
+
+
+def with_rft_medium(rec: Recording, preset: str | None = None) -> Recording:
+    """``rec`` with the RFT medium the nominal model is to use.
+
+    ``preset``: an RFT medium preset (sandswim_core/presets), which replaces the run config's
+    medium; None keeps the config's, which must then be an RFT preset. A run recorded in DEM
+    (``--physics dem``) names a DEM preset and a bed, which the RFT model cannot use: comparing
+    it with RFT needs the RFT medium named (:class:`RecordingError` says so otherwise)."""
+    if preset is None:
+        medium = rec.config.medium
+        model = load_preset(medium.preset).get("model", "rft")
+        if model != "rft":
+            raise RecordingError(
+                f"{rec.name}: recorded with medium.preset {medium.preset!r} (a {model!r} "
+                f"preset): name the RFT medium to compare it with (sandswim diagnose --medium "
+                f"PRESET, e.g. plastic-6mm-reference or dem-calibrated)")
+        return rec
+    model = load_preset(preset).get("model", "rft")   # ConfigError if unknown
+    if model != "rft":
+        raise RecordingError(f"medium preset {preset!r} is a {model!r} preset: the RFT model "
+                             f"needs an rft preset")
+    raw = copy.deepcopy(dict(rec.config.raw))
+    raw["medium"] = {"model": "rft", "preset": preset}   # replaced whole: no DEM bed left in it
+    cfg = from_mapping(raw, merge_defaults=False)
+    return Recording(rec.name, cfg, rec.commands_t, rec.commands, rec.head_t, rec.head,
+                     rec.tail_t, rec.tail, source=rec.source, meta=dict(rec.meta))
 
 
 def _stem(path) -> str:

@@ -37,6 +37,10 @@ def register(sub) -> None:
                         "but no /tracking topics: the tracker is run on their video first")
     p.add_argument("--physics", choices=("rft", "dem"), default="rft",
                    help="nominal model's medium physics (default rft; dem is much slower)")
+    p.add_argument("--medium", default=None, metavar="PRESET",
+                   help="with --physics rft: the RFT medium preset of the nominal model, e.g. "
+                        "plastic-6mm-reference or dem-calibrated (default: the runs' "
+                        "medium.preset; runs recorded in DEM name a DEM preset, so they need it)")
     p.add_argument("--exclude", default="", metavar="NAME,...",
                    help="candidate effects to leave out of the library (comma-separated)")
     p.add_argument("--no-compositions", action="store_true",
@@ -56,6 +60,7 @@ def run(args) -> int:
     from sandswim_core.errors import UserError
     from sandswim_ros.bag import load_run
     from sim2real import diagnose, from_run_data, write_report
+    from sim2real.recording import with_rft_medium
     from sim2real.library import effect_names
 
     log = logging.getLogger("sandswim.diagnose")
@@ -67,12 +72,15 @@ def run(args) -> int:
                         f"{', '.join(known)}")
     if args.workers is not None and args.workers < 1:
         raise UserError(f"--workers = {args.workers}: must be >= 1")
+    if args.medium is not None and args.physics != "rft":
+        raise UserError("--medium names an RFT medium preset: it applies to --physics rft only")
     recs = []
     for path in args.bags:
         run_data = load_run(path)
         if not run_data.has_tracking:
             run_data = _track(run_data, args.calibration, log)
-        recs.append(from_run_data(run_data))
+        rec = from_run_data(run_data)
+        recs.append(with_rft_medium(rec, args.medium) if args.physics == "rft" else rec)
         log.info("loaded %s: %d commands, %d head / %d tail samples", path,
                  run_data.commands_t.size, recs[-1].head_t.size, recs[-1].tail_t.size)
     bar = None if args.quiet else tqdm(desc="diagnose", unit="step", file=sys.stderr)

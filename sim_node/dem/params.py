@@ -108,6 +108,15 @@ class DemParams:
             raise ConfigError(f"medium.preset = {name!r}: not a DEM preset (model: {raw.get('model')!r})")
         known = {f.name for f in dataclasses.fields(cls)}
         values = {k: v for k, v in raw.items() if k in known}
+        # PyYAML reads YAML 1.1, where "2.0e5" (no sign in the exponent) is a string, not a
+        # number: take every float field as a number, naming the key if it is not one
+        for f in dataclasses.fields(cls):
+            if f.type == "float" and f.name in values:
+                try:
+                    values[f.name] = float(values[f.name])
+                except (TypeError, ValueError):
+                    raise ConfigError(f"DEM preset {name!r}: {f.name} = {values[f.name]!r} is "
+                                      f"not a number") from None
         values.update(overrides)
         for key in ("size_ratios", "container"):
             if key in values:

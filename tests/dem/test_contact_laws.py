@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from sandswim_core.errors import UserError
+from sandswim_core.errors import ConfigError, UserError
 from sim_node.dem import DemParams, DemSystem
 from sim_node.dem.params import UnstableTimeStep
 from sim_node.dem.swim import contact_overrides
@@ -157,3 +157,20 @@ def test_variant_pair_contact_conserves_momentum_and_angular_momentum(law):
         tangential=law.get("tangential", "history"))
     s_free, _, _ = _collide(1.0, free, offset_y=0.4 * D, spin=spin)
     assert abs(s.w[0, 2] - s.w[1, 2]) < abs(s_free.w[0, 2] - s_free.w[1, 2])
+
+
+def test_the_shipped_preset_loads_as_the_defaults(tmp_path, monkeypatch):
+    """``DemParams.from_preset`` (``python -m sim_node.dem.prepare``, ``sandswim calibrate``)
+    reads the shipped preset as the dataclass defaults. Its ``k: 2.0e5`` is a string to PyYAML
+    (YAML 1.1 wants a signed exponent), which once made every from_preset call fail; a value
+    that is not a number at all is refused naming the key."""
+    import dataclasses
+
+    import sandswim_core.config as config
+
+    p = DemParams.from_preset("dem-plastic-6mm")
+    assert isinstance(p.k, float) and p == dataclasses.replace(DemParams(), name=p.name)
+    (tmp_path / "bad-dem.yaml").write_text("name: bad-dem\nmodel: dem\nk: stiff\n")
+    monkeypatch.setattr(config, "PRESET_DIR", tmp_path)
+    with pytest.raises(ConfigError, match="k = 'stiff'"):
+        DemParams.from_preset("bad-dem")

@@ -161,3 +161,28 @@ def test_cli_rejects_a_bag_without_tracking(tmp_path, capsys):
     assert "tracking" in err and "Traceback" not in err
     assert main(["diagnose", str(path), "--out", str(tmp_path / "o"), "--exclude", "bogus"]) == 2
     assert "unknown effect" in capsys.readouterr().err
+
+
+def test_a_dem_run_is_compared_with_the_rft_medium_it_is_given(rec):
+    """A DEM-recorded run names a DEM preset and a bed: the RFT model cannot use it, so the
+    comparison needs an RFT preset named (one-line error otherwise); the named preset replaces
+    the whole medium (no bed left) and changes the replay (other coefficients)."""
+    from sim2real.recording import with_rft_medium
+
+    dem_cfg = rec.config.with_changes(medium={"model": "dem", "preset": "dem-plastic-6mm",
+                                              "bed": "bed.npz"})
+    dem = Recording("dem", dem_cfg, rec.commands_t, rec.commands, rec.head_t, rec.head,
+                    rec.tail_t, rec.tail)
+    with pytest.raises(RecordingError, match="--medium"):
+        with_rft_medium(dem)
+    with pytest.raises(RecordingError, match="'dem' preset"):
+        with_rft_medium(dem, "dem-plastic-6mm")
+    assert with_rft_medium(rec) is rec                    # an RFT run keeps its medium
+    ref = with_rft_medium(dem, "plastic-6mm-reference")
+    cal = with_rft_medium(dem, "dem-calibrated")
+    assert (ref.config.medium.model, ref.config.medium.preset) == ("rft", "plastic-6mm-reference")
+    assert "bed" not in ref.config.medium.extra
+    assert ref.config.robot == rec.config.robot and ref.config.wave == rec.config.wave
+    p_ref = Replayer([ref]).predict(0, [])
+    p_cal = Replayer([cal]).predict(0, [])
+    assert np.sqrt(np.mean((p_ref.head - p_cal.head) ** 2)) > 1e-3   # the medium matters
