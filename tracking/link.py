@@ -296,11 +296,16 @@ class FrameTracker:
         return min(good, key=lambda c: np.hypot(*(c.xy - pred)) / r + 2 * (1 - c.score))
 
     def _reacquire(self, img: np.ndarray, t: float, found: dict, missing: list[str]) -> None:
-        """Whole-frame search for the ``missing`` markers, gated by geometry and appearance."""
-        self._reacquire_spatial(img, t, found, missing)
-        still = [n for n in missing if found[n] is None]
-        if still and self.background.ready:
-            self._reacquire_moving(img, t, found, still)
+        """Whole-frame search for the ``missing`` markers, gated by geometry and appearance.
+
+        With a static background learned, by motion first (it measures each ball and learns
+        its appearance, so the track then follows the ball's silhouette); the spatial
+        band-pass search takes what it misses, and is all there is before a background."""
+        if self.background.ready:
+            self._reacquire_moving(img, t, found, missing)
+            missing = [n for n in missing if found[n] is None]
+        if missing:
+            self._reacquire_spatial(img, t, found, missing)
 
     def _reacquire_spatial(self, img: np.ndarray, t: float, found: dict, missing: list[str]
                            ) -> None:
@@ -544,10 +549,9 @@ class FrameTracker:
             st.colour = c.colour if st.colour is None else (st.colour * st.n_det + c.colour) / (st.n_det + 1)
             spec = self.specs[st.name]
             if spec.motion and c.area > 0 and st.radius is not None:
-                # The acquisition measured the size roughly; the support's area refines it.
-                # (area is in the search's working pixels: scale back to the frame's)
-                r_new = 1.08 * math.sqrt(c.area / math.pi) * preprocess.working_factor(
-                    spec.radius_px)
+                # The acquisition measured the size roughly; the disc fitted to the ball's
+                # silhouette refines it (else the support's area).
+                r_new = c.radius if c.radius > 0 else 1.08 * math.sqrt(c.area / math.pi)
                 r_nom = self.calib.marker_radius_px()
                 r_new = min(max(r_new, acquire.SCALE_RANGE[0] * r_nom),
                             acquire.SCALE_RANGE[1] * r_nom)

@@ -30,7 +30,7 @@ MOTION_LEVEL = 10.0
 @dataclass
 class Candidate:
     """A detected blob: centre (px, full-resolution frame), feature peak, snr, score, BGR colour,
-    and ``area`` = centroid mass / peak (px^2 at the working scale): a brightness-free size that
+    and ``area`` = centroid mass / peak (px^2 of the full-resolution frame): a brightness-free size that
     drops when the ball is partly covered."""
 
     x: float
@@ -40,6 +40,8 @@ class Candidate:
     score: float
     colour: np.ndarray
     area: float = 0.0
+    #: Ball radius (px, full frame) fitted to its silhouette (0 when not measured).
+    radius: float = 0.0
 
     @property
     def xy(self) -> np.ndarray:
@@ -111,16 +113,21 @@ def score_of(snr: float) -> float:
     return float(snr / (snr + SNR_HALF)) if snr > 0 else 0.0
 
 
-def motion_support(diff: np.ndarray, radius_px: float, level: float = 0.0) -> np.ndarray:
-    """Where the frame differs from the static background, as a 0..100 mask: the difference
-    is clipped at half its high level, so a shaded ball becomes a uniform disc (its centroid
-    is the geometric centre, not pulled towards its dark or bright side), and opened, so the
-    thin mast and tether wire drop out."""
+def motion_support(diff: np.ndarray, radius_px: float, level: float = 0.0
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """Where the frame differs from the static background: (support, silhouette).
+
+    ``support`` (0..100, for finding the ball): the blurred difference clipped at half its
+    high level, so a shaded ball becomes a uniform disc, closed and opened, so the thin mast
+    and tether wire drop out. ``silhouette`` (0..1, for :func:`.refine.disc_fit`): the
+    unblurred difference clipped at the same level - a blur would widen the mast into the
+    ball and shift the rim towards the ball's more contrasting side."""
     d = cv2.GaussianBlur(diff, (0, 0), max(0.5, 0.25 * radius_px))
     hi = float(d.max()) if d.size else 0.0
     # Half the window's high level, but never below the marker's own (learned) level: a
     # window without the marker must not turn codec noise into a "marker".
     level = max(0.5 * hi, level, MOTION_LEVEL)
+    silhouette = np.clip(diff * (1.0 / level), 0.0, 1.0)
     m = np.clip(d * (100.0 / level), 0.0, 100.0)
     k = int(round(0.6 * radius_px))
     if k >= 1:
@@ -129,7 +136,7 @@ def motion_support(diff: np.ndarray, radius_px: float, level: float = 0.0) -> np
         elc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * kc + 1, 2 * kc + 1))
         el = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * k + 1, 2 * k + 1))
         m = cv2.morphologyEx(cv2.morphologyEx(m, cv2.MORPH_CLOSE, elc), cv2.MORPH_OPEN, el)
-    return m
+    return m, silhouette
 
 
 def locate_roi(frame: np.ndarray, centre: np.ndarray, half: int, spec: preprocess.FeatureSpec,
@@ -156,15 +163,16 @@ def locate_roi(frame: np.ndarray, centre: np.ndarray, half: int, spec: preproces
     roi = preprocess.downsample(frame[y0:y1, x0:x1], fac)
     sp = spec.scaled(fac) if fac > 1 else spec
     feat = None
+    silhouette = None
     if spec.motion and background is not None:
         # The bed's own colour: the marker is what differs from the static background.
         from .acquire import difference
 
         bg = background.region(x0, y0, x1, y1)
         if bg is not None and bg.shape[:2] == (y1 - y0, x1 - x0):
-            roi = motion_support(difference(roi, preprocess.downsample(bg, fac),
-                                            background.frame_gain),
-                                 sp.radius_px, sp.motion_level)
+            roi, silhouette = motion_support(difference(roi, preprocess.downsample(bg, fac),
+                                                        background.frame_gain),
+                                             sp.radius_px, sp.motion_level)
     if feat is None:
         feat = preprocess.feature(roi, sp)
     if noise is None:
@@ -182,12 +190,17 @@ def locate_roi(frame: np.ndarray, centre: np.ndarray, half: int, spec: preproces
         fx, fy, mass = refine.centroid(feat, px + ix0, py + iy0, sp.radius_px)
         if mass <= 0:
             continue
+        r_fit = 0.0
+        if silhouette is not None:
+            # The centroid found the ball; its rim places it (holes, mast and wire aside).
+            fx, fy, r_fit = refine.disc_fit(silhouette, fx, fy, sp.radius_px)
         snr = (v - med) / sig
         # Pixel centres of the downsampled image sit at fac * i + (fac - 1) / 2.
         gx, gy = x0 + fac * fx + 0.5 * (fac - 1), y0 + fac * fy + 0.5 * (fac - 1)
-        area = mass / max(v - refine.FLOOR * v, 1e-9)
+        # In frame pixels: the working scale changes as the marker's measured radius does.
+        area = fac * fac * mass / max(v - refine.FLOOR * v, 1e-9)
         out.append(Candidate(gx, gy, v, snr, score_of(snr), ball_colour(frame, gx, gy, radius_px),
-                             area))
+                             area, fac * r_fit))
     out.sort(key=lambda c: -c.score)
     return out, noise
 

@@ -1,4 +1,5 @@
-"""Sub-pixel marker centres: iterated, mask-weighted centroid of the band-passed feature.
+"""Sub-pixel marker centres: iterated, mask-weighted centroid of the band-passed feature, and a
+least-squares disc fit to a ball's silhouette (:func:`disc_fit`).
 
 The centroid of a radially symmetric blob inside a circular mask centred on the current guess
 moves towards the true centre; iterating converges on it (trackpy's refinement). A soft-edged
@@ -81,3 +82,86 @@ def centroid(feat: np.ndarray, x: float, y: float, radius_px: float, iterations:
     """
     return _centroid(np.ascontiguousarray(feat, dtype=np.float32), float(x), float(y),
                      float(radius_px), int(iterations), float(tol), MASK_RADII, FLOOR)
+
+
+#: Radii the disc fit may take, as multiples of the expected ball radius: the expected one is
+#: itself a measurement (blur and perspective make the ball look larger than nominal).
+DISC_RADIUS_RANGE = (0.8, 1.6)
+
+
+@numba.njit(cache=True, nogil=True)
+def _disc_cost(s, x, y, r, cx, cy, half):
+    """Sum of squared differences between ``s`` (0..1) and an anti-aliased disc of radius
+    ``r`` (px) at (x, y), over the square of half-width ``half`` about (cx, cy)."""
+    h, w = s.shape
+    xi = int(round(cx))
+    yi = int(round(cy))
+    c = 0.0
+    for j in range(max(yi - half, 0), min(yi + half + 1, h)):
+        dy = j - y
+        for i in range(max(xi - half, 0), min(xi + half + 1, w)):
+            dx = i - x
+            d = r + 0.5 - math.sqrt(dx * dx + dy * dy)
+            if d < 0.0:
+                d = 0.0
+            elif d > 1.0:
+                d = 1.0
+            e = s[j, i] - d
+            c += e * e
+    return c
+
+
+@numba.njit(cache=True, nogil=True)
+def _disc_fit(s, x, y, r, r_lo, r_hi, max_shift):
+    """Pattern search over (x, y, r) minimising :func:`_disc_cost` on a fixed square (so that
+    costs compare): steps of 1 px halved down to 1/32 px."""
+    x0, y0 = x, y
+    half = int(math.ceil(2.0 * r_hi + max_shift + 1.0))
+    best = _disc_cost(s, x, y, r, x0, y0, half)
+    step = 1.0
+    while step > 0.03:
+        moved = False
+        for k in range(6):
+            nx, ny, nr = x, y, r
+            if k == 0:
+                nx = x + step
+            elif k == 1:
+                nx = x - step
+            elif k == 2:
+                ny = y + step
+            elif k == 3:
+                ny = y - step
+            elif k == 4:
+                nr = r + step
+            else:
+                nr = r - step
+            if nr < r_lo or nr > r_hi or abs(nx - x0) > max_shift or abs(ny - y0) > max_shift:
+                continue
+            c = _disc_cost(s, nx, ny, nr, x0, y0, half)
+            if c < best:
+                best, x, y, r = c, nx, ny, nr
+                moved = True
+        if not moved:
+            step *= 0.5
+    return x, y, r, best
+
+
+def disc_fit(silhouette: np.ndarray, x: float, y: float, radius_px: float,
+             max_shift: float | None = None) -> tuple[float, float, float]:
+    """Centre (x, y) and radius (px) of the disc that best explains ``silhouette`` (0..1: how
+    surely each pixel shows the ball) near the guess (``x``, ``y``), by least squares.
+
+    Why not a centroid: a ball's silhouette in a difference image has holes where the ball
+    happens to match the bed under it, and its mast and the tether wire stick to it; the
+    centroid moves with every hole and every attached pixel, while the best-fitting disc is
+    set by its rim only (a hole inside costs the same wherever the disc sits; a thin
+    attachment costs less to leave out than the rim it would take to cover it).
+    ``max_shift`` (px, default half a radius) bounds the move from the guess.
+    """
+    if max_shift is None:
+        max_shift = max(2.0, 0.5 * radius_px)
+    lo, hi = DISC_RADIUS_RANGE
+    fx, fy, fr, _ = _disc_fit(np.ascontiguousarray(silhouette, dtype=np.float32), float(x),
+                              float(y), float(radius_px), lo * radius_px, hi * radius_px,
+                              float(max_shift))
+    return fx, fy, fr
