@@ -132,6 +132,13 @@ class Calibration:
             raise CalibrationError(f"{self.source}: calibrated for {self.image_size[0]}x"
                                    f"{self.image_size[1]} px images but {what} is {width}x{height}")
 
+    def mast_vector(self, uv: np.ndarray) -> np.ndarray:
+        """Pixel vector from a marker seen at raw pixel ``uv`` to the image of the surface point
+        below it: where its (vertical) mast lies in the image (CONTRACT §2)."""
+        uv = np.asarray(uv, dtype=np.float64).reshape(1, 2)
+        ground = self.distort(self._apply(self.inverse_homography, self.image_to_world(uv)))
+        return ground[0] - uv[0]
+
     def camera_ground_pixel(self) -> np.ndarray:
         """The pixel of the camera's ground point (the parallax centre)."""
         return self.distort(self._apply(self.inverse_homography, self.camera_position[:2]))[0]

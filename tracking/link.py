@@ -191,7 +191,8 @@ class FrameTracker:
         spec = self.specs[n]
         found, _ = locate.locate_roi(img, blob.xy, int(math.ceil(blob.radius)) + 2, spec,
                                      max_n=1, noise=(0.0, locate.MIN_SIGMA),
-                                     background=self.background)
+                                     background=self.background,
+                                     mast=self.calib.mast_vector(blob.xy))
         c = found[0] if found else None
         if c is None or np.hypot(*(c.xy - blob.xy)) > blob.radius:
             c = locate.Candidate(blob.x, blob.y, blob.contrast, 0.0, 0.0,
@@ -286,7 +287,8 @@ class FrameTracker:
         refresh = st.noise is None or st.noise_age >= 10
         cands, noise = locate.locate_roi(img, pred, int(math.ceil(half)), spec,
                                          noise=None if refresh else st.noise,
-                                         background=self.background)
+                                         background=self.background,
+                                         mast=self.calib.mast_vector(pred))
         if refresh:
             st.noise, st.noise_age = noise, 0
         st.noise_age += 1

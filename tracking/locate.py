@@ -141,12 +141,15 @@ def motion_support(diff: np.ndarray, radius_px: float, level: float = 0.0
 
 def locate_roi(frame: np.ndarray, centre: np.ndarray, half: int, spec: preprocess.FeatureSpec,
                max_n: int = 2, noise: tuple[float, float] | None = None,
-               background=None) -> tuple[list[Candidate], tuple[float, float]]:
+               background=None, mast: np.ndarray | None = None
+               ) -> tuple[list[Candidate], tuple[float, float]]:
     """Candidates within a (2 ``half`` + 1)^2 px window around ``centre`` (px), and the
     feature's (median, sigma) used for their snr.
 
     ``spec`` says how to compute the feature (marker radius, bed colour, colour hint);
-    ``noise`` is a known (median, sigma) of the feature (else measured in the window). Large
+    ``noise`` is a known (median, sigma) of the feature (else measured in the window);
+    ``mast`` (px vector from the ball to the image of the ground below it, frame pixels)
+    keeps the mast out of the disc fit. Large
     markers are searched in an area-downsampled copy of the window (about 5 px radius).
     """
     radius_px = spec.radius_px
@@ -175,6 +178,11 @@ def locate_roi(frame: np.ndarray, centre: np.ndarray, half: int, spec: preproces
                                              sp.radius_px, sp.motion_level)
     if feat is None:
         feat = preprocess.feature(roi, sp)
+    mast_roi = None if mast is None else np.asarray(mast, float) / fac
+    if silhouette is not None and mast_roi is not None:
+        # The mast moves with its ball: out of the support too, or it drags the centroid.
+        feat = feat * refine.mast_weights(feat.shape, (cx - x0) / fac, (cy - y0) / fac,
+                                          sp.radius_px, mast_roi)
     if noise is None:
         noise = robust_noise(feat)
     med, sig = noise
@@ -193,7 +201,9 @@ def locate_roi(frame: np.ndarray, centre: np.ndarray, half: int, spec: preproces
         r_fit = 0.0
         if silhouette is not None:
             # The centroid found the ball; its rim places it (holes, mast and wire aside).
-            fx, fy, r_fit = refine.disc_fit(silhouette, fx, fy, sp.radius_px)
+            for _ in range(2 if mast_roi is not None else 1):   # the corridor follows the fit
+                fx, fy, r_fit = refine.disc_fit(silhouette, fx, fy, sp.radius_px,
+                                                mast=mast_roi)
         snr = (v - med) / sig
         # Pixel centres of the downsampled image sit at fac * i + (fac - 1) / 2.
         gx, gy = x0 + fac * fx + 0.5 * (fac - 1), y0 + fac * fy + 0.5 * (fac - 1)

@@ -90,9 +90,10 @@ DISC_RADIUS_RANGE = (0.8, 1.6)
 
 
 @numba.njit(cache=True, nogil=True)
-def _disc_cost(s, x, y, r, cx, cy, half):
+def _disc_cost(s, wgt, x, y, r, cx, cy, half):
     """Sum of squared differences between ``s`` (0..1) and an anti-aliased disc of radius
-    ``r`` (px) at (x, y), over the square of half-width ``half`` about (cx, cy)."""
+    ``r`` (px) at (x, y), weighted by ``wgt`` (0..1), over the square of half-width ``half``
+    about (cx, cy)."""
     h, w = s.shape
     xi = int(round(cx))
     yi = int(round(cy))
@@ -107,17 +108,17 @@ def _disc_cost(s, x, y, r, cx, cy, half):
             elif d > 1.0:
                 d = 1.0
             e = s[j, i] - d
-            c += e * e
+            c += wgt[j, i] * e * e
     return c
 
 
 @numba.njit(cache=True, nogil=True)
-def _disc_fit(s, x, y, r, r_lo, r_hi, max_shift):
+def _disc_fit(s, wgt, x, y, r, r_lo, r_hi, max_shift):
     """Pattern search over (x, y, r) minimising :func:`_disc_cost` on a fixed square (so that
     costs compare): steps of 1 px halved down to 1/32 px."""
     x0, y0 = x, y
     half = int(math.ceil(2.0 * r_hi + max_shift + 1.0))
-    best = _disc_cost(s, x, y, r, x0, y0, half)
+    best = _disc_cost(s, wgt, x, y, r, x0, y0, half)
     step = 1.0
     while step > 0.03:
         moved = False
@@ -137,7 +138,7 @@ def _disc_fit(s, x, y, r, r_lo, r_hi, max_shift):
                 nr = r - step
             if nr < r_lo or nr > r_hi or abs(nx - x0) > max_shift or abs(ny - y0) > max_shift:
                 continue
-            c = _disc_cost(s, nx, ny, nr, x0, y0, half)
+            c = _disc_cost(s, wgt, nx, ny, nr, x0, y0, half)
             if c < best:
                 best, x, y, r = c, nx, ny, nr
                 moved = True
@@ -146,8 +147,39 @@ def _disc_fit(s, x, y, r, r_lo, r_hi, max_shift):
     return x, y, r, best
 
 
+#: Half-width of the image corridor along a marker's mast that the disc fit ignores, as a
+#: multiple of the ball radius (a mast is thinner than its ball; motion blur widens it).
+MAST_HALF_WIDTH = 0.5
+
+
+def mast_weights(shape: tuple[int, int], x: float, y: float, radius_px: float,
+                 mast: np.ndarray | None) -> np.ndarray:
+    """Weights (0 or 1) of the pixels of an image of ``shape``: 0 in the corridor where the
+    mast of a ball at (x, y) (px) lies, ``mast`` being the pixel vector from the ball's centre
+    to the image of the surface point below it (:meth:`Calibration.mast_vector`), else 1.
+
+    Why: a mast differs from the bed as much as its ball does (often more: a dark rod under a
+    ball of the bed's own colour), so a silhouette fit that counts it is pulled along it.
+    """
+    w = np.ones(shape, np.float32)
+    if mast is None:
+        return w
+    length = float(np.hypot(*mast))
+    if length < 0.5:
+        return w                       # seen from straight above: the ball hides its mast
+    u = np.asarray(mast, float) / length
+    yy, xx = np.mgrid[0:shape[0], 0:shape[1]]
+    dx, dy = xx - x, yy - y
+    along = dx * u[0] + dy * u[1]
+    across = np.abs(dx * u[1] - dy * u[0])
+    hw = max(1.0, MAST_HALF_WIDTH * radius_px)
+    w[(along > 0.3 * radius_px) & (along < length + radius_px) & (across < hw)] = 0.0
+    return w
+
+
 def disc_fit(silhouette: np.ndarray, x: float, y: float, radius_px: float,
-             max_shift: float | None = None) -> tuple[float, float, float]:
+             max_shift: float | None = None, mast: np.ndarray | None = None
+             ) -> tuple[float, float, float]:
     """Centre (x, y) and radius (px) of the disc that best explains ``silhouette`` (0..1: how
     surely each pixel shows the ball) near the guess (``x``, ``y``), by least squares.
 
@@ -156,12 +188,14 @@ def disc_fit(silhouette: np.ndarray, x: float, y: float, radius_px: float,
     centroid moves with every hole and every attached pixel, while the best-fitting disc is
     set by its rim only (a hole inside costs the same wherever the disc sits; a thin
     attachment costs less to leave out than the rim it would take to cover it).
-    ``max_shift`` (px, default half a radius) bounds the move from the guess.
+    ``max_shift`` (px, default half a radius) bounds the move from the guess; ``mast`` (px
+    vector, see :func:`mast_weights`) leaves the mast's corridor out of the fit.
     """
     if max_shift is None:
         max_shift = max(2.0, 0.5 * radius_px)
     lo, hi = DISC_RADIUS_RANGE
-    fx, fy, fr, _ = _disc_fit(np.ascontiguousarray(silhouette, dtype=np.float32), float(x),
+    wgt = mast_weights(silhouette.shape, x, y, radius_px, mast)
+    fx, fy, fr, _ = _disc_fit(np.ascontiguousarray(silhouette, dtype=np.float32), wgt, float(x),
                               float(y), float(radius_px), lo * radius_px, hi * radius_px,
                               float(max_shift))
     return fx, fy, fr
