@@ -25,6 +25,7 @@ from collections import Counter
 
 from . import acquire, locate, preprocess
 from .calibration import Calibration
+from .template import BallTemplate
 
 DETECTED, PREDICTED, INTERPOLATED, LOST = "detected", "predicted", "interpolated", "lost"
 STATUSES = (DETECTED, PREDICTED, INTERPOLATED, LOST)
@@ -73,6 +74,7 @@ class MarkerState:
     noise: tuple[float, float] | None = None
     noise_age: int = 0
     radius: float | None = None      # ball radius in the image (px), measured at acquisition
+    template: BallTemplate | None = None   # the ball's mean appearance, once its size is known
 
     def predict(self, t: float) -> np.ndarray | None:
         if self.xy is None:
@@ -259,6 +261,9 @@ class FrameTracker:
             self._last_global = self.frame_index
             self._reacquire(img, t, found, missing)
         self._check_identity(found, t)
+        for n in NAMES:
+            if found[n] is not None:
+                self._by_template(img, self.states[n], found[n])
         self._note_reasons(img, found, t)
         out = {}
         for n in NAMES:
@@ -529,7 +534,8 @@ class FrameTracker:
             sh, stt = self.states["head"], self.states["tail"]
             # Swap the learned states too so continuity follows the corrected labels.
             # Everything learned about a physical marker moves with its corrected label.
-            for attr in ("xy", "vel", "t_last", "noise", "colour", "area", "n_det", "radius"):
+            for attr in ("xy", "vel", "t_last", "noise", "colour", "area", "n_det", "radius",
+                         "template"):
                 a, b = getattr(sh, attr), getattr(stt, attr)
                 setattr(sh, attr, b)
                 setattr(stt, attr, a)
@@ -541,6 +547,20 @@ class FrameTracker:
             u = d / max(float(np.hypot(*d)), 1e-9)
             v = 0.99 * self.travel + 0.01 * u
             self.travel = v / max(float(np.hypot(*v)), 1e-9)
+
+    def _by_template(self, img: np.ndarray, st: MarkerState, c: locate.Candidate) -> None:
+        """Place detection ``c`` by the ball's learned appearance (see :mod:`.template`) and
+        teach the template this frame's ball. The template is started once the radius has
+        settled (after ``learn_frames`` detections) and only fed confident detections."""
+        if st.radius is None or st.n_det < self.params.learn_frames:
+            return
+        if st.template is None:
+            st.template = BallTemplate(st.radius)
+        p = st.template.refine(img, c.xy, search=max(2.0, 0.5 * st.radius))
+        if p is not None:
+            c.x, c.y = float(p[0]), float(p[1])
+        if p is not None or not st.template.ready:
+            st.template.offer(img, c.xy)
 
     def _accept(self, st: MarkerState, c: locate.Candidate, t: float) -> None:
         if st.xy is not None and 0 < t - st.t_last <= self.max_predict:

@@ -1,0 +1,112 @@
+"""Refinement by the marker's own learned appearance (a mean image of the ball).
+
+The silhouette fit of :mod:`.refine` places a ball by where it differs from the bed under it;
+where ball and bed happen to look alike (a dark ball over the dark gaps between bright grains,
+a ball of the bed's own colour) the silhouette has bites out of its rim, and the fit moves
+away from them by a pixel or more, differently in every frame. The ball itself looks the same
+from frame to frame whatever lies under it: its shading, its highlight, its colour. So after a
+few detections :class:`BallTemplate` holds the mean image of the ball (patches cut at the
+detected sub-pixel positions; the errors of those positions change sign with the bed under
+the ball, and average out), and :meth:`BallTemplate.refine` places each new detection by the
+best match of that image *inside the ball's disc only* (a masked sum of squared differences,
+so the bed around the ball, the mast and the wire do not count), to a fraction of a pixel
+(parabola through the best match and its neighbours).
+
+Pixels (px) in the frame's raw coordinates; images BGR (or grey) uint8 or float.
+"""
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+
+#: Detections averaged before the template is used.
+LEARN = 12
+#: Weight of each new detection once learned (follows slow changes: lighting, perspective).
+FOLLOW = 0.05
+#: The mask's radius as a multiple of the ball radius (the rim is half bed: left out).
+MASK_RADIUS = 0.85
+#: A match whose mean squared difference per pixel exceeds this multiple of the template's
+#: own variance is not the ball (hidden, merged): the detection is kept as it was.
+MAX_MISMATCH = 1.0
+
+
+class BallTemplate:
+    """The mean appearance of one marker ball, radius ``radius`` px."""
+
+    def __init__(self, radius: float):
+        self.radius = float(radius)
+        self.half = int(math.ceil(self.radius)) + 1
+        self._sum: np.ndarray | None = None
+        self.n = 0
+        self.mean: np.ndarray | None = None
+        size = 2 * self.half + 1
+        yy, xx = np.mgrid[0:size, 0:size] - self.half
+        self.mask = (np.hypot(xx, yy) <= MASK_RADIUS * self.radius).astype(np.float32)
+
+    @property
+    def ready(self) -> bool:
+        return self.mean is not None
+
+    def _patch(self, img: np.ndarray, xy: np.ndarray) -> np.ndarray | None:
+        size = 2 * self.half + 1
+        x, y = float(xy[0]), float(xy[1])
+        h, w = img.shape[:2]
+        if not (self.half <= x < w - self.half - 1 and self.half <= y < h - self.half - 1):
+            return None
+        return cv2.getRectSubPix(img.astype(np.float32), (size, size), (x, y))
+
+    def offer(self, img: np.ndarray, xy: np.ndarray) -> None:
+        """Add the ball seen at ``xy`` (px) in ``img`` to the mean."""
+        p = self._patch(img, xy)
+        if p is None:
+            return
+        if self.mean is None:
+            self._sum = p if self._sum is None else self._sum + p
+            self.n += 1
+            if self.n >= LEARN:
+                self.mean = self._sum / self.n
+                self._sum = None
+        else:
+            self.mean += FOLLOW * (p - self.mean)
+
+    def _spread(self) -> float:
+        m = self.mask > 0
+        v = self.mean[m] if self.mean.ndim == 2 else self.mean[m].reshape(-1)
+        return float(np.var(v)) + 25.0   # + codec/sensor noise floor (grey levels^2)
+
+    def refine(self, img: np.ndarray, xy: np.ndarray, search: float) -> np.ndarray | None:
+        """Sub-pixel position (px) of the best match of the template within ``search`` px of
+        ``xy``, or None when nothing there matches it well (hidden, out of frame)."""
+        if self.mean is None:
+            return None
+        s = max(1, int(math.ceil(search)))
+        x, y = int(round(float(xy[0]))), int(round(float(xy[1])))
+        h, w = img.shape[:2]
+        r = self.half + s
+        if not (r <= x < w - r and r <= y < h - r):
+            return None
+        win = img[y - r:y + r + 1, x - r:x + r + 1].astype(np.float32)
+        tpl = self.mean
+        if win.ndim == 3 and tpl.ndim == 2:
+            win = cv2.cvtColor(win, cv2.COLOR_BGR2GRAY)
+        mask = self.mask if tpl.ndim == 2 else cv2.merge([self.mask] * tpl.shape[2])
+        ssd = cv2.matchTemplate(win, tpl, cv2.TM_SQDIFF, mask=mask)
+        j, i = np.unravel_index(int(np.argmin(ssd)), ssd.shape)
+        n_px = float(self.mask.sum()) * (tpl.shape[2] if tpl.ndim == 3 else 1)
+        if ssd[j, i] / n_px > MAX_MISMATCH * self._spread() * (3 if tpl.ndim == 3 else 1):
+            return None
+        if not (0 < i < ssd.shape[1] - 1 and 0 < j < ssd.shape[0] - 1):
+            return None                    # the best match is on the edge: not a minimum
+        dx = _vertex(ssd[j, i - 1], ssd[j, i], ssd[j, i + 1])
+        dy = _vertex(ssd[j - 1, i], ssd[j, i], ssd[j + 1, i])
+        return np.array([x - s + i + dx, y - s + j + dy], float)
+
+
+def _vertex(a: float, b: float, c: float) -> float:
+    """Offset (-0.5..0.5) of the vertex of the parabola through (-1, a), (0, b), (1, c)."""
+    den = a - 2.0 * b + c
+    if den <= 0:
+        return 0.0
+    return float(np.clip(0.5 * (a - c) / den, -0.5, 0.5))
