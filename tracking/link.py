@@ -559,8 +559,21 @@ class FrameTracker:
         p = st.template.refine(img, c.xy, search=max(2.0, 0.5 * st.radius))
         if p is not None:
             c.x, c.y = float(p[0]), float(p[1])
-        if p is not None or not st.template.ready:
-            st.template.offer(img, c.xy)
+        if st.template.ready:
+            if p is not None:
+                st.template.offer(img, c.xy)
+            return
+        bg = None
+        if self.background.ready:
+            r = st.template.half + 3
+            x, y = int(round(c.x)), int(round(c.y))
+            reg = self.background.region(x - r, y - r, x + r + 1, y + r + 1)
+            if reg is not None and reg.shape[:2] == (2 * r + 1, 2 * r + 1):
+                gain = self.background.frame_gain or 1.0
+                # The background cut to the frame's size around the ball only (cheap).
+                bg = np.zeros(img.shape, np.float32)
+                bg[y - r:y + r + 1, x - r:x + r + 1] = reg.astype(np.float32) / gain
+        st.template.offer(img, c.xy, bg, mast=self.calib.mast_vector(c.xy))
 
     def _accept(self, st: MarkerState, c: locate.Candidate, t: float) -> None:
         if st.xy is not None and 0 < t - st.t_last <= self.max_predict:

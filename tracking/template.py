@@ -37,13 +37,20 @@ class BallTemplate:
 
     def __init__(self, radius: float):
         self.radius = float(radius)
-        self.half = int(math.ceil(self.radius)) + 1
+        # Room for the whole rim even when the first detections lean by half a radius.
+        self.half = int(math.ceil(1.7 * self.radius)) + 2
         self._sum: np.ndarray | None = None
         self.n = 0
         self.mean: np.ndarray | None = None
+        self._sil: np.ndarray | None = None
+        #: Shift (px) applied to the mean when it was centred (diagnostics).
+        self.offset = np.zeros(2)
+        self.mask = self._disc_mask(self.radius)
+
+    def _disc_mask(self, radius: float) -> np.ndarray:
         size = 2 * self.half + 1
         yy, xx = np.mgrid[0:size, 0:size] - self.half
-        self.mask = (np.hypot(xx, yy) <= MASK_RADIUS * self.radius).astype(np.float32)
+        return (np.hypot(xx, yy) <= MASK_RADIUS * radius).astype(np.float32)
 
     @property
     def ready(self) -> bool:
@@ -57,19 +64,47 @@ class BallTemplate:
             return None
         return cv2.getRectSubPix(img.astype(np.float32), (size, size), (x, y))
 
-    def offer(self, img: np.ndarray, xy: np.ndarray) -> None:
-        """Add the ball seen at ``xy`` (px) in ``img`` to the mean."""
+    def offer(self, img: np.ndarray, xy: np.ndarray, bg: np.ndarray | None = None,
+              mast: np.ndarray | None = None) -> None:
+        """Add the ball seen at ``xy`` (px) in ``img`` to the mean. While learning, ``bg`` (the
+        static background, same size as ``img`` and brightness-matched) gives the ball's
+        silhouette in this frame; the mean silhouette of all learning frames centres the
+        template on the ball (``mast``: see :func:`.refine.mast_weights`)."""
         p = self._patch(img, xy)
         if p is None:
             return
-        if self.mean is None:
-            self._sum = p if self._sum is None else self._sum + p
-            self.n += 1
-            if self.n >= LEARN:
-                self.mean = self._sum / self.n
-                self._sum = None
-        else:
+        if self.mean is not None:
             self.mean += FOLLOW * (p - self.mean)
+            return
+        self._sum = p if self._sum is None else self._sum + p
+        b = self._patch(bg, xy) if bg is not None else None
+        if b is not None:
+            d = p - b
+            d = np.sqrt((d * d).sum(axis=2)) if d.ndim == 3 else np.abs(d)
+            self._sil = d if self._sil is None else self._sil + d
+        self.n += 1
+        if self.n >= LEARN:
+            self.mean = self._sum / self.n
+            self._sum = None
+            if self._sil is not None:
+                self._centre(self._sil / self.n, mast)
+
+    def _centre(self, sil: np.ndarray, mast: np.ndarray | None) -> None:
+        """Shift the mean so that the ball's disc, fitted to the mean silhouette, is at its
+        centre: the detections it was learned from may all lean the same way (the same bed
+        under the ball for a while, the same side lit)."""
+        from .refine import disc_fit
+
+        hi = float(np.percentile(sil, 95))
+        if hi <= 0:
+            return
+        s = np.clip(sil / (0.5 * hi), 0.0, 1.0)
+        c = float(self.half)
+        fx, fy, fr = disc_fit(s, c, c, self.radius, max_shift=0.6 * self.radius, mast=mast)
+        size = 2 * self.half + 1
+        self.mean = cv2.getRectSubPix(self.mean, (size, size), (fx, fy))
+        self.offset = np.array([fx - c, fy - c])
+        self.mask = self._disc_mask(fr)
 
     def _spread(self) -> float:
         m = self.mask > 0
