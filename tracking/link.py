@@ -75,6 +75,9 @@ class MarkerState:
     noise_age: int = 0
     radius: float | None = None      # ball radius in the image (px), measured at acquisition
     template: BallTemplate | None = None   # the ball's mean appearance, once its size is known
+    #: Detections made before the template was ready, with the image around each (offline
+    #: results are placed again by the template once it is; see FrameTracker._place_early).
+    early: list = field(default_factory=list)
 
     def predict(self, t: float) -> np.ndarray | None:
         if self.xy is None:
@@ -272,6 +275,7 @@ class FrameTracker:
             if c is not None:
                 self._accept(st, c, t)
                 out[n] = Observation(c.x, c.y, c.score, DETECTED)
+                self._keep_early(img, st, out[n])
             elif st.xy is not None and t - st.t_last <= self.max_predict:
                 p = st.predict(t)
                 out[n] = Observation(float(p[0]), float(p[1]), 0.0, PREDICTED)
@@ -535,7 +539,7 @@ class FrameTracker:
             # Swap the learned states too so continuity follows the corrected labels.
             # Everything learned about a physical marker moves with its corrected label.
             for attr in ("xy", "vel", "t_last", "noise", "colour", "area", "n_det", "radius",
-                         "template"):
+                         "template", "early"):
                 a, b = getattr(sh, attr), getattr(stt, attr)
                 setattr(sh, attr, b)
                 setattr(stt, attr, a)
@@ -547,6 +551,30 @@ class FrameTracker:
             u = d / max(float(np.hypot(*d)), 1e-9)
             v = 0.99 * self.travel + 0.01 * u
             self.travel = v / max(float(np.hypot(*v)), 1e-9)
+
+    #: Early detections kept for placing again (each a small crop of the frame).
+    MAX_EARLY = 80
+
+    def _keep_early(self, img: np.ndarray, st: MarkerState, obs: Observation) -> None:
+        """Keep a crop around a detection made while the template is not ready yet."""
+        if (st.template is not None and st.template.ready) or st.radius is None or \
+                len(st.early) >= self.MAX_EARLY:
+            return
+        r = int(math.ceil(2.6 * st.radius)) + 6   # the template's size and search, with room
+        x, y = int(round(obs.x)), int(round(obs.y))
+        h, w = img.shape[:2]
+        x0, y0 = max(x - r, 0), max(y - r, 0)
+        st.early.append((obs, img[y0:min(y + r + 1, h), x0:min(x + r + 1, w)].copy(), x0, y0))
+
+    def _place_early(self, st: MarkerState) -> None:
+        """Once the template is ready, place the detections made before it by the template
+        too (the objects already returned are updated: offline tracks use them at the end)."""
+        for obs, crop, x0, y0 in st.early:
+            p = st.template.refine(crop, np.array([obs.x - x0, obs.y - y0]),
+                                   search=max(2.0, 0.5 * st.radius))
+            if p is not None:
+                obs.x, obs.y = float(p[0] + x0), float(p[1] + y0)
+        st.early = []
 
     def _by_template(self, img: np.ndarray, st: MarkerState, c: locate.Candidate) -> None:
         """Place detection ``c`` by the ball's learned appearance (see :mod:`.template`) and
@@ -574,6 +602,8 @@ class FrameTracker:
                 bg = np.zeros(img.shape, np.float32)
                 bg[y - r:y + r + 1, x - r:x + r + 1] = reg.astype(np.float32) / gain
         st.template.offer(img, c.xy, bg, mast=self.calib.mast_vector(c.xy))
+        if st.template.ready:
+            self._place_early(st)
 
     def _accept(self, st: MarkerState, c: locate.Candidate, t: float) -> None:
         if st.xy is not None and 0 < t - st.t_last <= self.max_predict:
