@@ -227,6 +227,16 @@ class FrameTracker:
             lo, hi = self.params.brightness_range
             if not lo <= nc / ns <= hi:
                 return False
+        tpl = st.template
+        if tpl is not None and tpl.ready and getattr(self, "_frame", None) is not None:
+            # The learned appearance says it better than the blob's size: a ball partly
+            # hidden (hand, frame edge) or merged with something does not match it.
+            p = tpl.refine(self._frame, c.xy, search=max(2.0, 0.5 * st.radius))
+            if p is None:
+                return False
+            if np.all(np.isfinite(p)):
+                c.x, c.y, c.placed = float(p[0]), float(p[1]), True
+                return True
         settled = st.n_det >= (self.params.learn_frames if self.specs[st.name].motion else 3)
         if st.area is not None and settled:
             lo, hi = self.params.area_range
@@ -246,6 +256,7 @@ class FrameTracker:
         self._last_t = t
         self.background.offer(img, t)
         self.background.set_frame(img)
+        self._frame = img            # for the template test of _looks_right
         found: dict[str, locate.Candidate | None] = {n: None for n in NAMES}
         if self.seeds and self.frame_index == 0:
             self._start_from_seeds(img, found)
@@ -572,7 +583,7 @@ class FrameTracker:
         for obs, crop, x0, y0 in st.early:
             p = st.template.refine(crop, np.array([obs.x - x0, obs.y - y0]),
                                    search=max(2.0, 0.5 * st.radius))
-            if p is not None:
+            if p is not None and np.all(np.isfinite(p)):
                 obs.x, obs.y = float(p[0] + x0), float(p[1] + y0)
         st.early = []
 
@@ -584,9 +595,14 @@ class FrameTracker:
             return
         if st.template is None:
             st.template = BallTemplate(st.radius)
-        p = st.template.refine(img, c.xy, search=max(2.0, 0.5 * st.radius))
-        if p is not None:
-            c.x, c.y = float(p[0]), float(p[1])
+        if c.placed:
+            p = c.xy
+        else:
+            p = st.template.refine(img, c.xy, search=max(2.0, 0.5 * st.radius))
+            if p is not None and np.all(np.isfinite(p)):
+                c.x, c.y, c.placed = float(p[0]), float(p[1]), True
+            else:
+                p = None
         if st.template.ready:
             if p is not None:
                 st.template.offer(img, c.xy)

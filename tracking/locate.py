@@ -42,6 +42,8 @@ class Candidate:
     area: float = 0.0
     #: Ball radius (px, full frame) fitted to its silhouette (0 when not measured).
     radius: float = 0.0
+    #: True once placed by the marker's learned template (:mod:`.template`).
+    placed: bool = False
 
     @property
     def xy(self) -> np.ndarray:

@@ -32,6 +32,10 @@ MASK_RADIUS = 0.85
 MAX_MISMATCH = 1.0
 
 
+#: :meth:`BallTemplate.refine` cannot tell (window outside the image, nothing learned yet).
+UNKNOWN = np.array([np.nan, np.nan])
+
+
 class BallTemplate:
     """The mean appearance of one marker ball, radius ``radius`` px."""
 
@@ -47,7 +51,13 @@ class BallTemplate:
         self.offset = np.zeros(2)
         self.mask = self._disc_mask(self.radius)
 
+    @property
+    def _mask_half(self) -> int:
+        """Half-size (px) of the square that holds the mask's disc."""
+        return min(self.half, int(math.ceil(MASK_RADIUS * self.mask_radius)) + 1)
+
     def _disc_mask(self, radius: float) -> np.ndarray:
+        self.mask_radius = float(radius)
         size = 2 * self.half + 1
         yy, xx = np.mgrid[0:size, 0:size] - self.half
         return (np.hypot(xx, yy) <= MASK_RADIUS * radius).astype(np.float32)
@@ -113,23 +123,27 @@ class BallTemplate:
 
     def refine(self, img: np.ndarray, xy: np.ndarray, search: float) -> np.ndarray | None:
         """Sub-pixel position (px) of the best match of the template within ``search`` px of
-        ``xy``, or None when nothing there matches it well (hidden, out of frame)."""
+        ``xy``; None when nothing there matches it well (hidden, merged), :data:`UNKNOWN` when
+        the window does not fit in the image (at its edge: the caller judges otherwise)."""
         if self.mean is None:
-            return None
+            return UNKNOWN
         s = max(1, int(math.ceil(search)))
         x, y = int(round(float(xy[0]))), int(round(float(xy[1])))
         h, w = img.shape[:2]
-        r = self.half + s
+        m = self._mask_half
+        r = m + s
         if not (r <= x < w - r and r <= y < h - r):
-            return None
+            return UNKNOWN
         win = img[y - r:y + r + 1, x - r:x + r + 1].astype(np.float32)
-        tpl = self.mean
+        c = self.half
+        tpl = self.mean[c - m:c + m + 1, c - m:c + m + 1]
+        mk = self.mask[c - m:c + m + 1, c - m:c + m + 1]
         if win.ndim == 3 and tpl.ndim == 2:
             win = cv2.cvtColor(win, cv2.COLOR_BGR2GRAY)
-        mask = self.mask if tpl.ndim == 2 else cv2.merge([self.mask] * tpl.shape[2])
+        mask = mk if tpl.ndim == 2 else cv2.merge([mk] * tpl.shape[2])
         ssd = cv2.matchTemplate(win, tpl, cv2.TM_SQDIFF, mask=mask)
         j, i = np.unravel_index(int(np.argmin(ssd)), ssd.shape)
-        n_px = float(self.mask.sum()) * (tpl.shape[2] if tpl.ndim == 3 else 1)
+        n_px = float(mk.sum()) * (tpl.shape[2] if tpl.ndim == 3 else 1)
         if ssd[j, i] / n_px > MAX_MISMATCH * self._spread() * (3 if tpl.ndim == 3 else 1):
             return None
         if not (0 < i < ssd.shape[1] - 1 and 0 < j < ssd.shape[0] - 1):
