@@ -27,9 +27,11 @@ LEARN = 12
 FOLLOW = 0.05
 #: The mask's radius as a multiple of the ball radius (the rim is half bed: left out).
 MASK_RADIUS = 0.85
-#: A match whose mean squared difference per pixel exceeds this multiple of the template's
-#: own variance is not the ball (hidden, merged): the detection is kept as it was.
-MAX_MISMATCH = 1.0
+#: A match whose mean squared difference per pixel exceeds this multiple of the learning
+#: frames' own (median) mismatch, plus a noise floor (grey levels^2), is not the ball
+#: (hidden, merged with something).
+MAX_MISMATCH = 4.0
+MISMATCH_FLOOR = 10.0
 
 
 #: :meth:`BallTemplate.refine` cannot tell (window outside the image, nothing learned yet).
@@ -47,6 +49,9 @@ class BallTemplate:
         self.n = 0
         self.mean: np.ndarray | None = None
         self._sil: np.ndarray | None = None
+        self._patches: list[np.ndarray] = []
+        #: Median best mismatch (grey levels^2 per pixel and channel) of the learning frames.
+        self.mismatch: float | None = None
         #: Shift (px) applied to the mean when it was centred (diagnostics).
         self.offset = np.zeros(2)
         self.mask = self._disc_mask(self.radius)
@@ -72,7 +77,10 @@ class BallTemplate:
         h, w = img.shape[:2]
         if not (self.half <= x < w - self.half - 1 and self.half <= y < h - self.half - 1):
             return None
-        return cv2.getRectSubPix(img.astype(np.float32), (size, size), (x, y))
+        # Cut first, then interpolate: converting the whole frame would cost more than the rest.
+        x0, y0 = int(x) - self.half - 1, int(y) - self.half - 1
+        crop = img[max(y0, 0):y0 + size + 3, max(x0, 0):x0 + size + 3].astype(np.float32)
+        return cv2.getRectSubPix(crop, (size, size), (x - max(x0, 0), y - max(y0, 0)))
 
     def offer(self, img: np.ndarray, xy: np.ndarray, bg: np.ndarray | None = None,
               mast: np.ndarray | None = None) -> None:
@@ -87,6 +95,7 @@ class BallTemplate:
             self.mean += FOLLOW * (p - self.mean)
             return
         self._sum = p if self._sum is None else self._sum + p
+        self._patches.append(p)
         b = self._patch(bg, xy) if bg is not None else None
         if b is not None:
             d = p - b
@@ -98,6 +107,7 @@ class BallTemplate:
             self._sum = None
             if self._sil is not None:
                 self._centre(self._sil / self.n, mast)
+            self._learn_mismatch()
 
     def _centre(self, sil: np.ndarray, mast: np.ndarray | None) -> None:
         """Shift the mean so that the ball's disc, fitted to the mean silhouette, is at its
@@ -116,10 +126,44 @@ class BallTemplate:
         self.offset = np.array([fx - c, fy - c])
         self.mask = self._disc_mask(fr)
 
-    def _spread(self) -> float:
-        m = self.mask > 0
-        v = self.mean[m] if self.mean.ndim == 2 else self.mean[m].reshape(-1)
-        return float(np.var(v)) + 25.0   # + codec/sensor noise floor (grey levels^2)
+    def _learn_mismatch(self) -> None:
+        """How well the ball matches its own mean in the learning frames (their median best
+        mismatch): the scale that says "not the ball" later."""
+        res = []
+        for p in self._patches:
+            out = self._match(p, np.array([self.half, self.half], float),
+                              max(1.0, 0.3 * self.radius), check=False)
+            if out is not None:
+                res.append(out[1])
+        self._patches = []
+        self.mismatch = float(np.median(res)) if res else None
+
+    def _match(self, img: np.ndarray, xy: np.ndarray, search: float, check: bool = True):
+        """(position, mismatch) of the best match near ``xy``; None when the window does not
+        fit, or (with ``check``) the mismatch says it is not the ball: (None, mismatch)."""
+        s = max(1, int(math.ceil(search)))
+        x, y = int(round(float(xy[0]))), int(round(float(xy[1])))
+        h, w = img.shape[:2]
+        m = self._mask_half
+        r = m + s
+        if not (r <= x < w - r and r <= y < h - r):
+            return None
+        win = img[y - r:y + r + 1, x - r:x + r + 1].astype(np.float32)
+        c = self.half
+        tpl = self.mean[c - m:c + m + 1, c - m:c + m + 1]
+        mk = self.mask[c - m:c + m + 1, c - m:c + m + 1]
+        mask = mk if tpl.ndim == 2 else cv2.merge([mk] * tpl.shape[2])
+        ssd = cv2.matchTemplate(win, tpl, cv2.TM_SQDIFF, mask=mask)
+        j, i = np.unravel_index(int(np.argmin(ssd)), ssd.shape)
+        mis = float(ssd[j, i]) / (float(mk.sum()) * (tpl.shape[2] if tpl.ndim == 3 else 1))
+        if check and self.mismatch is not None and \
+                mis > MAX_MISMATCH * self.mismatch + MISMATCH_FLOOR:
+            return None, mis
+        if not (0 < i < ssd.shape[1] - 1 and 0 < j < ssd.shape[0] - 1):
+            return None, mis               # the best match is on the edge: not a minimum
+        dx = _vertex(ssd[j, i - 1], ssd[j, i], ssd[j, i + 1])
+        dy = _vertex(ssd[j - 1, i], ssd[j, i], ssd[j + 1, i])
+        return np.array([x - s + i + dx, y - s + j + dy], float), mis
 
     def refine(self, img: np.ndarray, xy: np.ndarray, search: float) -> np.ndarray | None:
         """Sub-pixel position (px) of the best match of the template within ``search`` px of
@@ -127,30 +171,10 @@ class BallTemplate:
         the window does not fit in the image (at its edge: the caller judges otherwise)."""
         if self.mean is None:
             return UNKNOWN
-        s = max(1, int(math.ceil(search)))
-        x, y = int(round(float(xy[0]))), int(round(float(xy[1])))
-        h, w = img.shape[:2]
-        m = self._mask_half
-        r = m + s
-        if not (r <= x < w - r and r <= y < h - r):
+        out = self._match(img, xy, search)
+        if out is None:
             return UNKNOWN
-        win = img[y - r:y + r + 1, x - r:x + r + 1].astype(np.float32)
-        c = self.half
-        tpl = self.mean[c - m:c + m + 1, c - m:c + m + 1]
-        mk = self.mask[c - m:c + m + 1, c - m:c + m + 1]
-        if win.ndim == 3 and tpl.ndim == 2:
-            win = cv2.cvtColor(win, cv2.COLOR_BGR2GRAY)
-        mask = mk if tpl.ndim == 2 else cv2.merge([mk] * tpl.shape[2])
-        ssd = cv2.matchTemplate(win, tpl, cv2.TM_SQDIFF, mask=mask)
-        j, i = np.unravel_index(int(np.argmin(ssd)), ssd.shape)
-        n_px = float(mk.sum()) * (tpl.shape[2] if tpl.ndim == 3 else 1)
-        if ssd[j, i] / n_px > MAX_MISMATCH * self._spread() * (3 if tpl.ndim == 3 else 1):
-            return None
-        if not (0 < i < ssd.shape[1] - 1 and 0 < j < ssd.shape[0] - 1):
-            return None                    # the best match is on the edge: not a minimum
-        dx = _vertex(ssd[j, i - 1], ssd[j, i], ssd[j, i + 1])
-        dy = _vertex(ssd[j - 1, i], ssd[j, i], ssd[j + 1, i])
-        return np.array([x - s + i + dx, y - s + j + dy], float)
+        return out[0]
 
 
 def _vertex(a: float, b: float, c: float) -> float:
