@@ -138,9 +138,11 @@ class BallTemplate:
         self._patches = []
         self.mismatch = float(np.median(res)) if res else None
 
-    def _match(self, img: np.ndarray, xy: np.ndarray, search: float, check: bool = True):
+    def _match(self, img: np.ndarray, xy: np.ndarray, search: float, check: bool = True,
+               moves: int = 2):
         """(position, mismatch) of the best match near ``xy``; None when the window does not
-        fit, or (with ``check``) the mismatch says it is not the ball: (None, mismatch)."""
+        fit, or (with ``check``) the mismatch says it is not the ball: (None, mismatch). A
+        best match on the window's edge moves the window there (``moves`` times at most)."""
         s = max(1, int(math.ceil(search)))
         x, y = int(round(float(xy[0]))), int(round(float(xy[1])))
         h, w = img.shape[:2]
@@ -160,7 +162,10 @@ class BallTemplate:
                 mis > MAX_MISMATCH * self.mismatch + MISMATCH_FLOOR:
             return None, mis
         if not (0 < i < ssd.shape[1] - 1 and 0 < j < ssd.shape[0] - 1):
-            return None, mis               # the best match is on the edge: not a minimum
+            if moves > 0:                  # not a minimum yet: look further that way
+                return self._match(img, np.array([x - s + i, y - s + j], float), search,
+                                   check, moves - 1)
+            return None, mis
         dx = _vertex(ssd[j, i - 1], ssd[j, i], ssd[j, i + 1])
         dy = _vertex(ssd[j - 1, i], ssd[j, i], ssd[j + 1, i])
         return np.array([x - s + i + dx, y - s + j + dy], float), mis
