@@ -209,6 +209,12 @@ class FrameTracker:
     def _looks_right(self, c: locate.Candidate, st: MarkerState) -> bool:
         if c.score < self.params.min_score:
             return False
+        frame = getattr(self, "_frame", None)
+        r = st.radius or self.radius
+        if frame is not None and r and not (r <= c.x <= frame.shape[1] - 1 - r
+                                            and r <= c.y <= frame.shape[0] - 1 - r):
+            # A ball cut by the frame's edge: its centre would be measured inwards.
+            return False
         if st.colour is not None and st.n_det >= 3 and self.specs[st.name].motion:
             # Found by motion (any colour, dark ones included): a looser, absolute test that
             # still refuses a hand or the wire, as chromaticity is noisy for dark balls.
