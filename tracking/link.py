@@ -211,10 +211,12 @@ class FrameTracker:
             return False
         frame = getattr(self, "_frame", None)
         r = st.radius or self.radius
-        if frame is not None and r and not (r <= c.x <= frame.shape[1] - 1 - r
-                                            and r <= c.y <= frame.shape[0] - 1 - r):
-            # A ball cut by the frame's edge: its centre would be measured inwards.
-            return False
+        if frame is not None and r:
+            # A ball cut by the frame's edge: its centre would be measured inwards (so the
+            # margin: the radius, its blur and the codec's edge blocks).
+            m = r + 2.0
+            if not (m <= c.x <= frame.shape[1] - 1 - m and m <= c.y <= frame.shape[0] - 1 - m):
+                return False
         if st.colour is not None and st.n_det >= 3 and self.specs[st.name].motion:
             # Found by motion (any colour, dark ones included): a looser, absolute test that
             # still refuses a hand or the wire, as chromaticity is noisy for dark balls.
@@ -243,6 +245,7 @@ class FrameTracker:
             if np.all(np.isfinite(p)):
                 c.x, c.y, c.placed = float(p[0]), float(p[1]), True
                 return True
+            return False    # learned, but no room to match it: the ball is cut by the edge
         settled = st.n_det >= (self.params.learn_frames if self.specs[st.name].motion else 3)
         if st.area is not None and settled:
             lo, hi = self.params.area_range

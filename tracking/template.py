@@ -148,9 +148,14 @@ class BallTemplate:
         h, w = img.shape[:2]
         m = self._mask_half
         r = m + s
-        if not (r <= x < w - r and r <= y < h - r):
+        # The window, clipped to the image: near an edge the search is one-sided; with the
+        # ball's disc itself cut there is nothing to match.
+        wx0, wy0 = max(x - r, 0), max(y - r, 0)
+        wx1, wy1 = min(x + r + 1, w), min(y + r + 1, h)
+        if not (m <= x < w - m and m <= y < h - m) or wx1 - wx0 < 2 * m + 3 \
+                or wy1 - wy0 < 2 * m + 3:
             return None
-        win = img[y - r:y + r + 1, x - r:x + r + 1].astype(np.float32)
+        win = img[wy0:wy1, wx0:wx1].astype(np.float32)
         c = self.half
         tpl = self.mean[c - m:c + m + 1, c - m:c + m + 1]
         mk = self.mask[c - m:c + m + 1, c - m:c + m + 1]
@@ -163,12 +168,12 @@ class BallTemplate:
             return None, mis
         if not (0 < i < ssd.shape[1] - 1 and 0 < j < ssd.shape[0] - 1):
             if moves > 0:                  # not a minimum yet: look further that way
-                return self._match(img, np.array([x - s + i, y - s + j], float), search,
+                return self._match(img, np.array([wx0 + m + i, wy0 + m + j], float), search,
                                    check, moves - 1)
             return None, mis
         dx = _vertex(ssd[j, i - 1], ssd[j, i], ssd[j, i + 1])
         dy = _vertex(ssd[j - 1, i], ssd[j, i], ssd[j + 1, i])
-        return np.array([x - s + i + dx, y - s + j + dy], float), mis
+        return np.array([wx0 + m + i + dx, wy0 + m + j + dy], float), mis
 
     def refine(self, img: np.ndarray, xy: np.ndarray, search: float) -> np.ndarray | None:
         """Sub-pixel position (px) of the best match of the template within ``search`` px of
