@@ -27,9 +27,9 @@ LEARN = 12
 FOLLOW = 0.05
 #: The mask's radius as a multiple of the ball radius (the rim is half bed: left out).
 MASK_RADIUS = 0.85
-#: A match whose mean squared difference per pixel exceeds this multiple of the learning
-#: frames' own (median) mismatch, plus a noise floor (grey levels^2), is not the ball
-#: (hidden, merged with something).
+#: A match whose mean squared difference per pixel exceeds this multiple of the typical
+#: mismatch (learned, then followed over accepted matches), plus a noise floor (grey
+#: levels^2), is not the ball (hidden, merged with something).
 MAX_MISMATCH = 4.0
 MISMATCH_FLOOR = 10.0
 
@@ -136,7 +136,8 @@ class BallTemplate:
             if out is not None:
                 res.append(out[1])
         self._patches = []
-        self.mismatch = float(np.median(res)) if res else None
+        # Twice: each learning patch is part of the mean it is compared with.
+        self.mismatch = 2.0 * float(np.median(res)) if res else None
 
     def _match(self, img: np.ndarray, xy: np.ndarray, search: float, check: bool = True,
                moves: int = 2):
@@ -184,6 +185,9 @@ class BallTemplate:
         out = self._match(img, xy, search)
         if out is None:
             return UNKNOWN
+        if out[0] is not None and self.mismatch is not None:
+            # The ball's look drifts across the view (light, perspective): so does the scale.
+            self.mismatch += FOLLOW * (out[1] - self.mismatch)
         return out[0]
 
 
