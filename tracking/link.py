@@ -62,6 +62,10 @@ class TrackerParams:
     init_contrast: float = 1.25
 
 
+#: Detections of a marker before its appearance template starts learning.
+TEMPLATE_AFTER = 15
+
+
 @dataclass
 class MarkerState:
     name: str
@@ -206,7 +210,12 @@ class FrameTracker:
         c.score = 0.9
         return c
 
-    def _looks_right(self, c: locate.Candidate, st: MarkerState) -> bool:
+    def _looks_right(self, c: locate.Candidate, st: MarkerState, near: bool = False,
+                     template: bool = True) -> bool:
+        """Whether candidate ``c`` can be marker ``st``. ``near``: found next to the marker's
+        prediction (continuity): there its learned template replaces the size test; a
+        candidate found anywhere else (re-acquisition) must pass both, and move.
+        ``template=False``: colour and size only (who counts as a look-alike rival)."""
         if c.score < self.params.min_score:
             return False
         frame = getattr(self, "_frame", None)
@@ -235,23 +244,44 @@ class FrameTracker:
             lo, hi = self.params.brightness_range
             if not lo <= nc / ns <= hi:
                 return False
-        tpl = st.template
+        tpl = st.template if template else None
         if tpl is not None and tpl.ready and getattr(self, "_frame", None) is not None:
             # The learned appearance says it better than the blob's size: a ball partly
             # hidden (hand, frame edge) or merged with something does not match it.
             p = tpl.refine(self._frame, c.xy, search=max(2.0, 0.5 * st.radius))
             if p is None:
                 return False
-            if np.all(np.isfinite(p)):
-                c.x, c.y, c.placed = float(p[0]), float(p[1]), True
+            if not np.all(np.isfinite(p)):
+                return False    # learned, but no room to match it: the ball is cut by the edge
+            c.x, c.y, c.placed = float(p[0]), float(p[1]), True
+            if near:
                 return True
-            return False    # learned, but no room to match it: the ball is cut by the edge
+            if not self._moves(c, st):
+                return False    # matches the ball's look but is part of the static bed
         settled = st.n_det >= (self.params.learn_frames if self.specs[st.name].motion else 3)
         if st.area is not None and settled:
             lo, hi = self.params.area_range
             if not lo * st.area <= c.area <= hi * st.area:
                 return False  # partly hidden (hand, wire) or merged with something: not trusted
         return True
+
+    def _moves(self, c: locate.Candidate, st: MarkerState) -> bool:
+        """Whether the frame differs from the static background at ``c`` (a marker moves
+        with the body; a look-alike of the bed's own colour is part of the bed)."""
+        if not self.background.ready or getattr(self, "_frame", None) is None:
+            return True
+        r = max(1, int(0.7 * (st.radius or self.radius)))
+        x, y = int(round(c.x)), int(round(c.y))
+        h, w = self._frame.shape[:2]
+        if not (r <= x < w - r and r <= y < h - r):
+            return True
+        bg = self.background.region(x - r, y - r, x + r + 1, y + r + 1)
+        if bg is None or bg.shape[:2] != (2 * r + 1, 2 * r + 1):
+            return True
+        d = acquire.difference(self._frame[y - r:y + r + 1, x - r:x + r + 1], bg,
+                               self.background.frame_gain)
+        level = max(locate.MOTION_LEVEL, 0.5 * self.specs[st.name].motion_level)
+        return float(np.median(d)) >= level
 
     # ---- per frame ------------------------------------------------------------------------------------
     def update(self, img: np.ndarray, t: float) -> dict[str, Observation]:
@@ -321,7 +351,7 @@ class FrameTracker:
         if refresh:
             st.noise, st.noise_age = noise, 0
         st.noise_age += 1
-        good = [c for c in cands if self._looks_right(c, st)]
+        good = [c for c in cands if self._looks_right(c, st, near=True)]
         if not good:
             return None
         return min(good, key=lambda c: np.hypot(*(c.xy - pred)) / r + 2 * (1 - c.score))
@@ -395,7 +425,7 @@ class FrameTracker:
                 # look like it (a same-coloured bed offers many), else keep waiting.
                 rivals = [c.snr for c in pools.get(n, []) if c is not best and free(c)
                           and np.hypot(*(c.xy - best.xy)) > 2 * self.radius
-                          and self._looks_right(c, st)]
+                          and self._looks_right(c, st, template=False)]
                 if rivals and best.snr < self.params.init_contrast * max(rivals):
                     continue
                 found[n] = best
@@ -598,9 +628,10 @@ class FrameTracker:
 
     def _by_template(self, img: np.ndarray, st: MarkerState, c: locate.Candidate) -> None:
         """Place detection ``c`` by the ball's learned appearance (see :mod:`.template`) and
-        teach the template this frame's ball. The template is started once the radius has
-        settled (after ``learn_frames`` detections) and only fed confident detections."""
-        if st.radius is None or st.n_det < self.params.learn_frames:
+        teach the template this frame's ball. The template is started after
+        :data:`TEMPLATE_AFTER` detections (the radius roughly known: its mask is refitted when
+        it is centred) so that it is ready when the learned colour and size would take over."""
+        if st.radius is None or st.n_det < TEMPLATE_AFTER:
             return
         if st.template is None:
             st.template = BallTemplate(st.radius)

@@ -87,7 +87,10 @@ def test_long_invisibility_is_lost_not_invented(synthetic, case):
     lost = st == link.LOST
     assert lost.sum() >= 20                                      # >= 0.2 s without a position
     assert np.all(np.isnan(res.head[lost]))
-    assert not np.any(st == link.INTERPOLATED), "a long gap must not be bridged"
+    # The long gap is not bridged (a one-frame miss elsewhere may be interpolated).
+    hidden = (res.times >= 0.38) & (res.times <= 0.87)       # the hand passes 0.4-0.85 s
+    assert not np.any(st[hidden] == link.INTERPOLATED), "a long gap must not be bridged"
+    assert np.mean(st[~hidden] == link.DETECTED) > 0.9
     # The marker is found again after the hand leaves, with the right identity.
     after = res.times > 0.9
     assert np.all(st[after] == link.DETECTED)
