@@ -25,6 +25,7 @@ from collections import Counter
 
 from . import acquire, locate, preprocess
 from .calibration import Calibration
+from .template import BallTemplate
 
 DETECTED, PREDICTED, INTERPOLATED, LOST = "detected", "predicted", "interpolated", "lost"
 STATUSES = (DETECTED, PREDICTED, INTERPOLATED, LOST)
@@ -61,6 +62,10 @@ class TrackerParams:
     init_contrast: float = 1.25
 
 
+#: Detections of a marker before its appearance template starts learning.
+TEMPLATE_AFTER = 15
+
+
 @dataclass
 class MarkerState:
     name: str
@@ -73,6 +78,10 @@ class MarkerState:
     noise: tuple[float, float] | None = None
     noise_age: int = 0
     radius: float | None = None      # ball radius in the image (px), measured at acquisition
+    template: BallTemplate | None = None   # the ball's mean appearance, once its size is known
+    #: Detections made before the template was ready, with the image around each (offline
+    #: results are placed again by the template once it is; see FrameTracker._place_early).
+    early: list = field(default_factory=list)
 
     def predict(self, t: float) -> np.ndarray | None:
         if self.xy is None:
@@ -191,7 +200,8 @@ class FrameTracker:
         spec = self.specs[n]
         found, _ = locate.locate_roi(img, blob.xy, int(math.ceil(blob.radius)) + 2, spec,
                                      max_n=1, noise=(0.0, locate.MIN_SIGMA),
-                                     background=self.background)
+                                     background=self.background,
+                                     mast=self.calib.mast_vector(blob.xy))
         c = found[0] if found else None
         if c is None or np.hypot(*(c.xy - blob.xy)) > blob.radius:
             c = locate.Candidate(blob.x, blob.y, blob.contrast, 0.0, 0.0,
@@ -200,9 +210,22 @@ class FrameTracker:
         c.score = 0.9
         return c
 
-    def _looks_right(self, c: locate.Candidate, st: MarkerState) -> bool:
+    def _looks_right(self, c: locate.Candidate, st: MarkerState, near: bool = False,
+                     template: bool = True) -> bool:
+        """Whether candidate ``c`` can be marker ``st``. ``near``: found next to the marker's
+        prediction (continuity): there its learned template replaces the size test; a
+        candidate found anywhere else (re-acquisition) must pass both, and move.
+        ``template=False``: colour and size only (who counts as a look-alike rival)."""
         if c.score < self.params.min_score:
             return False
+        frame = getattr(self, "_frame", None)
+        r = st.radius or self.radius
+        if frame is not None and r:
+            # A ball cut by the frame's edge: its centre would be measured inwards (so the
+            # margin: the radius, its blur and the codec's edge blocks).
+            m = r + 2.0
+            if not (m <= c.x <= frame.shape[1] - 1 - m and m <= c.y <= frame.shape[0] - 1 - m):
+                return False
         if st.colour is not None and st.n_det >= 3 and self.specs[st.name].motion:
             # Found by motion (any colour, dark ones included): a looser, absolute test that
             # still refuses a hand or the wire, as chromaticity is noisy for dark balls.
@@ -221,12 +244,44 @@ class FrameTracker:
             lo, hi = self.params.brightness_range
             if not lo <= nc / ns <= hi:
                 return False
+        tpl = st.template if template else None
+        if tpl is not None and tpl.ready and getattr(self, "_frame", None) is not None:
+            # The learned appearance says it better than the blob's size: a ball partly
+            # hidden (hand, frame edge) or merged with something does not match it.
+            p = tpl.refine(self._frame, c.xy, search=max(2.0, 0.5 * st.radius))
+            if p is None:
+                return False
+            if not np.all(np.isfinite(p)):
+                return False    # learned, but no room to match it: the ball is cut by the edge
+            c.x, c.y, c.placed = float(p[0]), float(p[1]), True
+            if near:
+                return True
+            if not self._moves(c, st):
+                return False    # matches the ball's look but is part of the static bed
         settled = st.n_det >= (self.params.learn_frames if self.specs[st.name].motion else 3)
         if st.area is not None and settled:
             lo, hi = self.params.area_range
             if not lo * st.area <= c.area <= hi * st.area:
                 return False  # partly hidden (hand, wire) or merged with something: not trusted
         return True
+
+    def _moves(self, c: locate.Candidate, st: MarkerState) -> bool:
+        """Whether the frame differs from the static background at ``c`` (a marker moves
+        with the body; a look-alike of the bed's own colour is part of the bed)."""
+        if not self.background.ready or getattr(self, "_frame", None) is None:
+            return True
+        r = max(1, int(0.7 * (st.radius or self.radius)))
+        x, y = int(round(c.x)), int(round(c.y))
+        h, w = self._frame.shape[:2]
+        if not (r <= x < w - r and r <= y < h - r):
+            return True
+        bg = self.background.region(x - r, y - r, x + r + 1, y + r + 1)
+        if bg is None or bg.shape[:2] != (2 * r + 1, 2 * r + 1):
+            return True
+        d = acquire.difference(self._frame[y - r:y + r + 1, x - r:x + r + 1], bg,
+                               self.background.frame_gain)
+        level = max(locate.MOTION_LEVEL, 0.5 * self.specs[st.name].motion_level)
+        return float(np.median(d)) >= level
 
     # ---- per frame ------------------------------------------------------------------------------------
     def update(self, img: np.ndarray, t: float) -> dict[str, Observation]:
@@ -240,6 +295,7 @@ class FrameTracker:
         self._last_t = t
         self.background.offer(img, t)
         self.background.set_frame(img)
+        self._frame = img            # for the template test of _looks_right
         found: dict[str, locate.Candidate | None] = {n: None for n in NAMES}
         if self.seeds and self.frame_index == 0:
             self._start_from_seeds(img, found)
@@ -258,6 +314,9 @@ class FrameTracker:
             self._last_global = self.frame_index
             self._reacquire(img, t, found, missing)
         self._check_identity(found, t)
+        for n in NAMES:
+            if found[n] is not None:
+                self._by_template(img, self.states[n], found[n])
         self._note_reasons(img, found, t)
         out = {}
         for n in NAMES:
@@ -266,6 +325,7 @@ class FrameTracker:
             if c is not None:
                 self._accept(st, c, t)
                 out[n] = Observation(c.x, c.y, c.score, DETECTED)
+                self._keep_early(img, st, out[n])
             elif st.xy is not None and t - st.t_last <= self.max_predict:
                 p = st.predict(t)
                 out[n] = Observation(float(p[0]), float(p[1]), 0.0, PREDICTED)
@@ -286,21 +346,27 @@ class FrameTracker:
         refresh = st.noise is None or st.noise_age >= 10
         cands, noise = locate.locate_roi(img, pred, int(math.ceil(half)), spec,
                                          noise=None if refresh else st.noise,
-                                         background=self.background)
+                                         background=self.background,
+                                         mast=self.calib.mast_vector(pred))
         if refresh:
             st.noise, st.noise_age = noise, 0
         st.noise_age += 1
-        good = [c for c in cands if self._looks_right(c, st)]
+        good = [c for c in cands if self._looks_right(c, st, near=True)]
         if not good:
             return None
         return min(good, key=lambda c: np.hypot(*(c.xy - pred)) / r + 2 * (1 - c.score))
 
     def _reacquire(self, img: np.ndarray, t: float, found: dict, missing: list[str]) -> None:
-        """Whole-frame search for the ``missing`` markers, gated by geometry and appearance."""
-        self._reacquire_spatial(img, t, found, missing)
-        still = [n for n in missing if found[n] is None]
-        if still and self.background.ready:
-            self._reacquire_moving(img, t, found, still)
+        """Whole-frame search for the ``missing`` markers, gated by geometry and appearance.
+
+        With a static background learned, by motion first (it measures each ball and learns
+        its appearance, so the track then follows the ball's silhouette); the spatial
+        band-pass search takes what it misses, and is all there is before a background."""
+        if self.background.ready:
+            self._reacquire_moving(img, t, found, missing)
+            missing = [n for n in missing if found[n] is None]
+        if missing:
+            self._reacquire_spatial(img, t, found, missing)
 
     def _reacquire_spatial(self, img: np.ndarray, t: float, found: dict, missing: list[str]
                            ) -> None:
@@ -359,7 +425,7 @@ class FrameTracker:
                 # look like it (a same-coloured bed offers many), else keep waiting.
                 rivals = [c.snr for c in pools.get(n, []) if c is not best and free(c)
                           and np.hypot(*(c.xy - best.xy)) > 2 * self.radius
-                          and self._looks_right(c, st)]
+                          and self._looks_right(c, st, template=False)]
                 if rivals and best.snr < self.params.init_contrast * max(rivals):
                     continue
                 found[n] = best
@@ -522,7 +588,8 @@ class FrameTracker:
             sh, stt = self.states["head"], self.states["tail"]
             # Swap the learned states too so continuity follows the corrected labels.
             # Everything learned about a physical marker moves with its corrected label.
-            for attr in ("xy", "vel", "t_last", "noise", "colour", "area", "n_det", "radius"):
+            for attr in ("xy", "vel", "t_last", "noise", "colour", "area", "n_det", "radius",
+                         "template", "early"):
                 a, b = getattr(sh, attr), getattr(stt, attr)
                 setattr(sh, attr, b)
                 setattr(stt, attr, a)
@@ -535,6 +602,65 @@ class FrameTracker:
             v = 0.99 * self.travel + 0.01 * u
             self.travel = v / max(float(np.hypot(*v)), 1e-9)
 
+    #: Early detections kept for placing again (each a small crop of the frame).
+    MAX_EARLY = 80
+
+    def _keep_early(self, img: np.ndarray, st: MarkerState, obs: Observation) -> None:
+        """Keep a crop around a detection made while the template is not ready yet."""
+        if (st.template is not None and st.template.ready) or st.radius is None or \
+                len(st.early) >= self.MAX_EARLY:
+            return
+        r = int(math.ceil(2.6 * st.radius)) + 6   # the template's size and search, with room
+        x, y = int(round(obs.x)), int(round(obs.y))
+        h, w = img.shape[:2]
+        x0, y0 = max(x - r, 0), max(y - r, 0)
+        st.early.append((obs, img[y0:min(y + r + 1, h), x0:min(x + r + 1, w)].copy(), x0, y0))
+
+    def _place_early(self, st: MarkerState) -> None:
+        """Once the template is ready, place the detections made before it by the template
+        too (the objects already returned are updated: offline tracks use them at the end)."""
+        for obs, crop, x0, y0 in st.early:
+            p = st.template.refine(crop, np.array([obs.x - x0, obs.y - y0]),
+                                   search=max(2.0, 0.5 * st.radius))
+            if p is not None and np.all(np.isfinite(p)):
+                obs.x, obs.y = float(p[0] + x0), float(p[1] + y0)
+        st.early = []
+
+    def _by_template(self, img: np.ndarray, st: MarkerState, c: locate.Candidate) -> None:
+        """Place detection ``c`` by the ball's learned appearance (see :mod:`.template`) and
+        teach the template this frame's ball. The template is started after
+        :data:`TEMPLATE_AFTER` detections (the radius roughly known: its mask is refitted when
+        it is centred) so that it is ready when the learned colour and size would take over."""
+        if st.radius is None or st.n_det < TEMPLATE_AFTER:
+            return
+        if st.template is None:
+            st.template = BallTemplate(st.radius)
+        if c.placed:
+            p = c.xy
+        else:
+            p = st.template.refine(img, c.xy, search=max(2.0, 0.5 * st.radius))
+            if p is not None and np.all(np.isfinite(p)):
+                c.x, c.y, c.placed = float(p[0]), float(p[1]), True
+            else:
+                p = None
+        if st.template.ready:
+            if p is not None:
+                st.template.offer(img, c.xy)
+            return
+        bg = None
+        if self.background.ready:
+            r = st.template.half + 3
+            x, y = int(round(c.x)), int(round(c.y))
+            reg = self.background.region(x - r, y - r, x + r + 1, y + r + 1)
+            if reg is not None and reg.shape[:2] == (2 * r + 1, 2 * r + 1):
+                gain = self.background.frame_gain or 1.0
+                # The background cut to the frame's size around the ball only (cheap).
+                bg = np.zeros(img.shape, np.float32)
+                bg[y - r:y + r + 1, x - r:x + r + 1] = reg.astype(np.float32) / gain
+        st.template.offer(img, c.xy, bg, mast=self.calib.mast_vector(c.xy))
+        if st.template.ready:
+            self._place_early(st)
+
     def _accept(self, st: MarkerState, c: locate.Candidate, t: float) -> None:
         if st.xy is not None and 0 < t - st.t_last <= self.max_predict:
             st.vel = (c.xy - st.xy) / (t - st.t_last)
@@ -544,10 +670,9 @@ class FrameTracker:
             st.colour = c.colour if st.colour is None else (st.colour * st.n_det + c.colour) / (st.n_det + 1)
             spec = self.specs[st.name]
             if spec.motion and c.area > 0 and st.radius is not None:
-                # The acquisition measured the size roughly; the support's area refines it.
-                # (area is in the search's working pixels: scale back to the frame's)
-                r_new = 1.08 * math.sqrt(c.area / math.pi) * preprocess.working_factor(
-                    spec.radius_px)
+                # The acquisition measured the size roughly; the disc fitted to the ball's
+                # silhouette refines it (else the support's area).
+                r_new = c.radius if c.radius > 0 else 1.08 * math.sqrt(c.area / math.pi)
                 r_nom = self.calib.marker_radius_px()
                 r_new = min(max(r_new, acquire.SCALE_RANGE[0] * r_nom),
                             acquire.SCALE_RANGE[1] * r_nom)
