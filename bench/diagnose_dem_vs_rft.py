@@ -15,7 +15,7 @@ what is missing, and ``--presets`` alone re-diagnoses the same bags):
    4 motors, Eq. 3 wave xi = 1, beta0 = 0.55 rad: peak joint speed 2 pi f beta0 = 6.9 rad/s at
    2 Hz, under the servos' 7.48) and ``medium: {model: dem, bed: bed.npz}``;
 2. ``python -m sim_node.dem.prepare``: pour, settle, level, carve the robot in (0.48 x 0.08 m,
-   0.04 m deep, about 7,000 spheres);
+   0.04 m deep: 7,789 spheres, 11-27 s on one core);
 3. ``sandswim sim-run --physics dem`` per frequency (0.5, 1, 1.5, 2 Hz, 3 cycles after the
    ramp): the bags, as sim-run writes them (tracking = the simulated markers, no noise added:
    the DEM's own granular jitter is the only "tracking noise");
@@ -56,6 +56,10 @@ def _exe(name: str) -> str:
 def _env() -> dict:
     env = dict(os.environ)
     env.setdefault("NUMBA_NUM_THREADS", "1")   # shared 2-core host: one thread per process
+    # the console scripts next to sys.executable import the package installed (editable) in
+    # that venv, which may be another checkout: put this one first so they run its code
+    env["PYTHONPATH"] = os.pathsep.join([str(ROOT)] + [p for p in
+                                        env.get("PYTHONPATH", "").split(os.pathsep) if p])
     return env
 
 
@@ -106,16 +110,33 @@ def summarize_diagnosis(d: Path) -> dict:
             "library" if rep["selected"] and not rep["discovered"] else
             "library + discovered" if rep["selected"] else
             "discovered" if rep["discovered"] else "unexplained")
-    keep = ("effect", "parameters", "ci", "heldout_error_before", "heldout_error_after")
+    # report.json's selected entries carry effect, parameters, ci (CONTRACT §8); the held-out
+    # errors are those of the matching candidate ("a+b" for a pair)
+    cands = {c["effect"]: c for c in rep["candidates"]}
+    sel_name = "+".join(s["effect"] for s in rep["selected"])
+    sel_cand = cands.get(sel_name, {})
+    selected = []
+    for s in rep["selected"]:
+        e = {k: s.get(k) for k in ("effect", "parameters", "ci")}
+        for k in ("heldout_error_before", "heldout_error_after", "bic_delta"):
+            e[k] = sel_cand.get(k)
+        selected.append(e)
     out = {"verdict": kind, "significant_mismatch": rep["significant_mismatch"],
-           "selected": [{k: s.get(k) for k in keep} for s in rep["selected"]],
+           "selected": selected,
            "discovered": [{k: t.get(k) for k in ("term", "parameters", "ci", "description",
                                                    "heldout_error_before", "heldout_error_after")}
                           for t in rep.get("discovered", [])],
-           "located": rep.get("located"), "explanation": rep["explanation"]}
-    for key in ("timings", "noise_m", "residual_rms_before", "residual_rms_after"):
+           "candidates": rep["candidates"],
+           "located": rep.get("located"), "explanation": rep["explanation"],
+           "noise_m": det.get("noise_m"), "timings": det.get("timings_s")}
+    for key in ("before", "after"):   # per run: rms residual, estimated delay, top observables
         if key in det:
-            out[key] = det[key]
+            out[f"runs_{key}"] = [
+                {"run": c["run"], "frequency_hz": c["frequency_hz"], "rms_m": c["rms_m"],
+                 "excess_m": c["excess_m"], "significant": c["significant"],
+                 "delay_s": c["delay_s"],
+                 "top_observables": sorted(c["observables"], key=lambda o: -abs(o["z"]))[:4]}
+                for c in det[key]]
     return out
 
 
@@ -132,7 +153,8 @@ def main(argv=None) -> int:
     ap.add_argument("--presets", default="plastic-6mm-reference,dem-calibrated",
                     help="RFT medium presets to diagnose against (comma-separated)")
     ap.add_argument("--jobs", type=int, default=1, help="DEM runs at a time")
-    ap.add_argument("--workers", type=int, default=2, help="diagnose --workers")
+    ap.add_argument("--workers", type=int, default=2,
+                    help="diagnose --workers (processes; 1 on a host with one core to spare)")
     ap.add_argument("--json", default=None, metavar="FILE", help="write the summary here too")
     args = ap.parse_args(argv)
 
@@ -142,6 +164,8 @@ def main(argv=None) -> int:
     freqs = [float(f) for f in args.frequencies.split(",")]
     presets = [p.strip() for p in args.presets.split(",") if p.strip()]
     timings: dict = {}
+    if (out / "summary.json").exists():   # the wall times of the steps reused from a past run
+        timings.update(json.loads((out / "summary.json").read_text()).get("timings_s", {}))
     bed = out / "bed.npz"
     cfg_path = write_config(out, box, bed)
 
@@ -207,6 +231,10 @@ def main(argv=None) -> int:
     return 0
 
 
+def _mm(v) -> str:
+    return "?" if v is None else f"{1000 * v:.2f}"
+
+
 def print_summary(s: dict) -> None:
     print(f"\nDEM bed {s['box_m'][0]} x {s['box_m'][1]} m, {s['spheres']} spheres")
     print("f (Hz) | DEM eta | " + " | ".join(f"RFT eta ({p})" for p in s["rft"]))
@@ -217,10 +245,10 @@ def print_summary(s: dict) -> None:
         print(f"\nagainst RFT ({p}): {d['verdict']}")
         for e in d["selected"]:
             print(f"  selected {e['effect']} {e['parameters']} ci {e['ci']} held-out "
-                  f"{e['heldout_error_before']:.2e} -> {e['heldout_error_after']:.2e} m")
+                  f"{_mm(e['heldout_error_before'])} -> {_mm(e['heldout_error_after'])} mm")
         for t in d["discovered"]:
             print(f"  discovered {t['term']} {t['parameters']} ci {t['ci']} held-out "
-                  f"{t['heldout_error_before']:.2e} -> {t['heldout_error_after']:.2e} m: "
+                  f"{_mm(t['heldout_error_before'])} -> {_mm(t['heldout_error_after'])} mm: "
                   f"{t['description']}")
         print("  " + d["explanation"].replace("\n", "\n  "))
 

@@ -32,6 +32,7 @@ from sim_node.effects import REGISTRY
 
 from .candidates import Candidate, CompositeCandidate, EffectCandidate
 from .library import default_library
+from .observables import delay_at_bound
 from .locate import (Location, compare_runs, excess, locate,
                      mismatch_threshold)
 from .recording import Recording, RecordingError
@@ -329,6 +330,9 @@ def explain(dx: Diagnosis, cands: dict) -> str:
     if max(abs(d) for d in delays) > 0.01:
         what += (f" Estimated command delay per run: "
                  f"{', '.join(f'{d * 1000:.0f} ms' for d in delays)}.")
+        if any(delay_at_bound(d) for d in delays):
+            what += (" A delay at the bound of its search (-100 or 300 ms) is not determined "
+                     "by the data: the time shift is absorbing another mismatch.")
     if dx.discovered:
         return what + " " + explain_discovered(dx, cands)
     if dx.selected is None:

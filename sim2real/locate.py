@@ -22,8 +22,8 @@ import numpy as np
 from sim_node.effects import Effect
 
 from .problem import Problem
-from .observables import (Difference, FLOORS, analysis_window, compare, estimate_delay,
-                          run_observables)
+from .observables import (Difference, FLOORS, analysis_window, compare, delay_at_bound,
+                          estimate_delay, run_observables)
 from .replay import residual
 
 #: A run's trajectory mismatch is significant above this fraction of the noise sigma ...
@@ -117,7 +117,10 @@ def compare_runs(problem: Problem, effects: list[Effect] | None = None) -> list[
         diffs = compare(rec, meas, model)
         floor = FLOORS["delay"][0]
         se_d = math.hypot(se, floor)
-        diffs.append(Difference(rec.name, rec.frequency, "delay", d, 0.0, d, se_d, d / se_d, "s"))
+        # a delay at the bound of its search is not determined: it gets no z-score, so it is
+        # never the located observable (it stands for another mismatch, e.g. forward speed)
+        z_d = 0.0 if delay_at_bound(d) else d / se_d
+        diffs.append(Difference(rec.name, rec.frequency, "delay", d, 0.0, d, se_d, z_d, "s"))
         out.append(RunComparison(rec.name, rec.frequency, sigma, math.sqrt(ms), e,
                                  bool(e > mismatch_threshold(sigma)), d, se, diffs,
                                  _windows(rec, res, sigma), res.head, res.tail))

@@ -177,8 +177,21 @@ def compare(rec: Recording, measured: dict[str, Observable],
     return out
 
 
-def estimate_delay(residual_for_delay, lo: float = -0.1, hi: float = 0.3,
-                   step: float = 0.01) -> tuple[float, float]:
+#: the range (s) and grid step of :func:`estimate_delay`
+DELAY_RANGE = (-0.1, 0.3)
+DELAY_STEP = 0.01
+
+
+def delay_at_bound(d: float, lo: float = DELAY_RANGE[0], hi: float = DELAY_RANGE[1],
+                   step: float = DELAY_STEP) -> bool:
+    """Whether a delay from :func:`estimate_delay` lies within one grid step of its range's
+    ends: the misfit still falls towards the bound, so the time shift is absorbing some other
+    mismatch (a body that swims slower than the model looks "late"), not measuring a delay."""
+    return d <= lo + step or d >= hi - step
+
+
+def estimate_delay(residual_for_delay, lo: float = DELAY_RANGE[0], hi: float = DELAY_RANGE[1],
+                   step: float = DELAY_STEP) -> tuple[float, float]:
     """The delay d (s) in [lo, hi] minimising ``residual_for_delay(d)`` (a mean square, m^2):
     grid search then golden-section refinement. Returns (delay, curvature of the mean square
     at the minimum, m^2/s^2)."""

@@ -106,6 +106,30 @@ def test_delay_is_estimated_first(rec):
     assert curv > 0
 
 
+def test_a_delay_at_its_search_bound_is_not_located(rec, monkeypatch):
+    """DEM runs against an RFT preset that swims 4x faster put the delay estimate at its bound
+    (300 ms: shifting the replay later only cuts the forward-position error); such a delay is
+    not determined, so it gets z = 0 and is never the located observable."""
+    import importlib
+
+    loc = importlib.import_module("sim2real.locate")   # sim2real.locate is also a function
+    from sim2real.observables import DELAY_RANGE, delay_at_bound
+    from sim2real.problem import Problem
+
+    assert delay_at_bound(DELAY_RANGE[1] - 1e-5) and delay_at_bound(DELAY_RANGE[0])
+    assert not delay_at_bound(0.04) and not delay_at_bound(0.0)
+    late = make_recording(1.5, cycles=2, noise=0.0003, seed=3,
+                          effects=[effect("command_latency", delay=0.06)])
+    found = loc.compare_runs(Problem([late]))
+    z = [d.z for d in found[0].differences if d.name == "delay"][0]
+    assert found[0].delay == pytest.approx(0.06, abs=0.003) and z > 4   # a real delay is seen
+    monkeypatch.setattr(loc, "estimate_delay", lambda f: (DELAY_RANGE[1] - 6e-6, 1e-3))
+    capped = loc.compare_runs(Problem([late]))
+    d = [d for d in capped[0].differences if d.name == "delay"][0]
+    assert d.measured == pytest.approx(0.3, abs=1e-4) and d.z == 0.0
+    assert loc.locate(capped).observable != "delay"
+
+
 def test_observables_see_speed_and_amplitude(rec):
     obs = run_observables(rec, rec.head, rec.tail, 0.0005)
     assert 0.05 < obs["forward_speed"].value < 0.3         # m/s, the RFT robot at 1.5 Hz
