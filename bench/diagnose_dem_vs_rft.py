@@ -24,7 +24,8 @@ what is missing, and ``--presets`` alone re-diagnoses the same bags):
    ``dem-calibrated``, the RFT law fitted to this DEM's drag by ``sandswim calibrate drag``);
 5. a summary: the DEM's swim (eta, speed per run, from summary.json), RFT's on the same robot
    and wave with each preset, and each diagnosis' verdict, selected effects and discovered terms
-   with their 95 % intervals and held-out errors. ``--json`` writes it (docs/data/).
+   with their 95 % intervals and held-out errors, and the friction_scale that fits each run
+   alone (a few seconds of RFT replays). ``--json`` writes it (docs/data/).
 
 Heavy steps run as subprocesses under the caller's niceness; ``--jobs 2`` records two
 frequencies at a time (one numba thread each).
@@ -99,6 +100,35 @@ def rft_swim(cfg_path: Path, preset: str, freqs: list[float], cycles: int) -> li
     for f in freqs:
         _, m = run_wave(cfg.with_changes(wave={"frequency": f}), cycles=cycles, physics="rft")
         out.append({"frequency": f, "eta": m.eta, "speed": m.speed, "wavelength": m.wavelength})
+    return out
+
+
+def scale_per_run(bags: list[str], preset: str, n: int = 41) -> list[dict]:
+    """The friction_scale that fits each run best on its own (log grid over the effect's
+    bounds 0.25-4, parabolic refinement in the log): a stand-in that differs between
+    frequencies is a rate dependence the quasi-static RFT cannot express."""
+    import math
+
+    import numpy as np
+    from sandswim_ros.bag import load_run
+    from sim2real import Replayer, from_run_data, residual
+    from sim2real.recording import with_rft_medium
+    from sim_node.effects import effect
+
+    recs = [with_rft_medium(from_run_data(load_run(b)), preset) for b in bags]
+    rp = Replayer(recs, shared=False)
+    u = np.linspace(math.log(0.25), math.log(4.0), n)
+    out = []
+    for i, r in enumerate(recs):
+        rms = np.array([math.sqrt(residual(r, rp.predict(
+            i, [effect("friction_scale", scale=float(math.exp(v)))])).mean_sq) for v in u])
+        k = int(np.clip(np.argmin(rms), 1, n - 2))
+        y0, y1, y2 = rms[k - 1:k + 2] ** 2
+        den = y0 - 2 * y1 + y2
+        best = u[k] + (0.5 * (y0 - y2) / den * (u[1] - u[0]) if den > 0 else 0.0)
+        out.append({"run": r.name, "frequency_hz": r.frequency, "scale": float(math.exp(best)),
+                    "rms_m": float(rms.min()), "nominal_rms_m": math.sqrt(residual(
+                        r, rp.predict(i, [])).mean_sq)})
     return out
 
 
@@ -210,6 +240,9 @@ def main(argv=None) -> int:
             timings[f"diagnose_{preset}_s"] = wall
             print(f"diagnosed against RFT ({preset}) in {wall:.0f} s", flush=True)
         diagnoses[preset] = summarize_diagnosis(d)
+        t0 = time.perf_counter()
+        diagnoses[preset]["friction_scale_per_run"] = scale_per_run(bags, preset)
+        timings[f"scale_per_run_{preset}_s"] = time.perf_counter() - t0
 
     from sim_node.dem import DemSystem
 
@@ -251,6 +284,9 @@ def print_summary(s: dict) -> None:
                   f"{_mm(t['heldout_error_before'])} -> {_mm(t['heldout_error_after'])} mm: "
                   f"{t['description']}")
         print("  " + d["explanation"].replace("\n", "\n  "))
+        print("  best friction_scale per run alone: " + ", ".join(
+            f"{r['frequency_hz']:g} Hz {r['scale']:.2f} ({_mm(r['rms_m'])} mm)"
+            for r in d.get("friction_scale_per_run", [])))
 
 
 if __name__ == "__main__":
