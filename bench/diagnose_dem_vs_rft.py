@@ -15,7 +15,7 @@ what is missing, and ``--presets`` alone re-diagnoses the same bags):
    4 motors, Eq. 3 wave xi = 1, beta0 = 0.55 rad: peak joint speed 2 pi f beta0 = 6.9 rad/s at
    2 Hz, under the servos' 7.48) and ``medium: {model: dem, bed: bed.npz}``;
 2. ``python -m sim_node.dem.prepare``: pour, settle, level, carve the robot in (0.48 x 0.08 m,
-   0.04 m deep, about 7,000 spheres);
+   0.04 m deep: 7,789 spheres, 11-27 s on one core);
 3. ``sandswim sim-run --physics dem`` per frequency (0.5, 1, 1.5, 2 Hz, 3 cycles after the
    ramp): the bags, as sim-run writes them (tracking = the simulated markers, no noise added:
    the DEM's own granular jitter is the only "tracking noise");
@@ -24,7 +24,8 @@ what is missing, and ``--presets`` alone re-diagnoses the same bags):
    ``dem-calibrated``, the RFT law fitted to this DEM's drag by ``sandswim calibrate drag``);
 5. a summary: the DEM's swim (eta, speed per run, from summary.json), RFT's on the same robot
    and wave with each preset, and each diagnosis' verdict, selected effects and discovered terms
-   with their 95 % intervals and held-out errors. ``--json`` writes it (docs/data/).
+   with their 95 % intervals and held-out errors, and the friction_scale that fits each run
+   alone (a few seconds of RFT replays). ``--json`` writes it (docs/data/).
 
 Heavy steps run as subprocesses under the caller's niceness; ``--jobs 2`` records two
 frequencies at a time (one numba thread each).
@@ -56,6 +57,10 @@ def _exe(name: str) -> str:
 def _env() -> dict:
     env = dict(os.environ)
     env.setdefault("NUMBA_NUM_THREADS", "1")   # shared 2-core host: one thread per process
+    # the console scripts next to sys.executable import the package installed (editable) in
+    # that venv, which may be another checkout: put this one first so they run its code
+    env["PYTHONPATH"] = os.pathsep.join([str(ROOT)] + [p for p in
+                                        env.get("PYTHONPATH", "").split(os.pathsep) if p])
     return env
 
 
@@ -98,6 +103,35 @@ def rft_swim(cfg_path: Path, preset: str, freqs: list[float], cycles: int) -> li
     return out
 
 
+def scale_per_run(bags: list[str], preset: str, n: int = 41) -> list[dict]:
+    """The friction_scale that fits each run best on its own (log grid over the effect's
+    bounds 0.25-4, parabolic refinement in the log): a stand-in that differs between
+    frequencies is a rate dependence the quasi-static RFT cannot express."""
+    import math
+
+    import numpy as np
+    from sandswim_ros.bag import load_run
+    from sim2real import Replayer, from_run_data, residual
+    from sim2real.recording import with_rft_medium
+    from sim_node.effects import effect
+
+    recs = [with_rft_medium(from_run_data(load_run(b)), preset) for b in bags]
+    rp = Replayer(recs, shared=False)
+    u = np.linspace(math.log(0.25), math.log(4.0), n)
+    out = []
+    for i, r in enumerate(recs):
+        rms = np.array([math.sqrt(residual(r, rp.predict(
+            i, [effect("friction_scale", scale=float(math.exp(v)))])).mean_sq) for v in u])
+        k = int(np.clip(np.argmin(rms), 1, n - 2))
+        y0, y1, y2 = rms[k - 1:k + 2] ** 2
+        den = y0 - 2 * y1 + y2
+        best = u[k] + (0.5 * (y0 - y2) / den * (u[1] - u[0]) if den > 0 else 0.0)
+        out.append({"run": r.name, "frequency_hz": r.frequency, "scale": float(math.exp(best)),
+                    "rms_m": float(rms.min()), "nominal_rms_m": math.sqrt(residual(
+                        r, rp.predict(i, [])).mean_sq)})
+    return out
+
+
 def summarize_diagnosis(d: Path) -> dict:
     """The verdict of one ``sandswim diagnose`` output directory, in a few numbers."""
     rep = json.loads((d / "report.json").read_text())
@@ -106,16 +140,33 @@ def summarize_diagnosis(d: Path) -> dict:
             "library" if rep["selected"] and not rep["discovered"] else
             "library + discovered" if rep["selected"] else
             "discovered" if rep["discovered"] else "unexplained")
-    keep = ("effect", "parameters", "ci", "heldout_error_before", "heldout_error_after")
+    # report.json's selected entries carry effect, parameters, ci (CONTRACT §8); the held-out
+    # errors are those of the matching candidate ("a+b" for a pair)
+    cands = {c["effect"]: c for c in rep["candidates"]}
+    sel_name = "+".join(s["effect"] for s in rep["selected"])
+    sel_cand = cands.get(sel_name, {})
+    selected = []
+    for s in rep["selected"]:
+        e = {k: s.get(k) for k in ("effect", "parameters", "ci")}
+        for k in ("heldout_error_before", "heldout_error_after", "bic_delta"):
+            e[k] = sel_cand.get(k)
+        selected.append(e)
     out = {"verdict": kind, "significant_mismatch": rep["significant_mismatch"],
-           "selected": [{k: s.get(k) for k in keep} for s in rep["selected"]],
+           "selected": selected,
            "discovered": [{k: t.get(k) for k in ("term", "parameters", "ci", "description",
                                                    "heldout_error_before", "heldout_error_after")}
                           for t in rep.get("discovered", [])],
-           "located": rep.get("located"), "explanation": rep["explanation"]}
-    for key in ("timings", "noise_m", "residual_rms_before", "residual_rms_after"):
+           "candidates": rep["candidates"],
+           "located": rep.get("located"), "explanation": rep["explanation"],
+           "noise_m": det.get("noise_m"), "timings": det.get("timings_s")}
+    for key in ("before", "after"):   # per run: rms residual, estimated delay, top observables
         if key in det:
-            out[key] = det[key]
+            out[f"runs_{key}"] = [
+                {"run": c["run"], "frequency_hz": c["frequency_hz"], "rms_m": c["rms_m"],
+                 "excess_m": c["excess_m"], "significant": c["significant"],
+                 "delay_s": c["delay_s"],
+                 "top_observables": sorted(c["observables"], key=lambda o: -abs(o["z"]))[:4]}
+                for c in det[key]]
     return out
 
 
@@ -132,7 +183,8 @@ def main(argv=None) -> int:
     ap.add_argument("--presets", default="plastic-6mm-reference,dem-calibrated",
                     help="RFT medium presets to diagnose against (comma-separated)")
     ap.add_argument("--jobs", type=int, default=1, help="DEM runs at a time")
-    ap.add_argument("--workers", type=int, default=2, help="diagnose --workers")
+    ap.add_argument("--workers", type=int, default=2,
+                    help="diagnose --workers (processes; 1 on a host with one core to spare)")
     ap.add_argument("--json", default=None, metavar="FILE", help="write the summary here too")
     args = ap.parse_args(argv)
 
@@ -142,6 +194,8 @@ def main(argv=None) -> int:
     freqs = [float(f) for f in args.frequencies.split(",")]
     presets = [p.strip() for p in args.presets.split(",") if p.strip()]
     timings: dict = {}
+    if (out / "summary.json").exists():   # the wall times of the steps reused from a past run
+        timings.update(json.loads((out / "summary.json").read_text()).get("timings_s", {}))
     bed = out / "bed.npz"
     cfg_path = write_config(out, box, bed)
 
@@ -186,6 +240,9 @@ def main(argv=None) -> int:
             timings[f"diagnose_{preset}_s"] = wall
             print(f"diagnosed against RFT ({preset}) in {wall:.0f} s", flush=True)
         diagnoses[preset] = summarize_diagnosis(d)
+        t0 = time.perf_counter()
+        diagnoses[preset]["friction_scale_per_run"] = scale_per_run(bags, preset)
+        timings[f"scale_per_run_{preset}_s"] = time.perf_counter() - t0
 
     from sim_node.dem import DemSystem
 
@@ -207,6 +264,10 @@ def main(argv=None) -> int:
     return 0
 
 
+def _mm(v) -> str:
+    return "?" if v is None else f"{1000 * v:.2f}"
+
+
 def print_summary(s: dict) -> None:
     print(f"\nDEM bed {s['box_m'][0]} x {s['box_m'][1]} m, {s['spheres']} spheres")
     print("f (Hz) | DEM eta | " + " | ".join(f"RFT eta ({p})" for p in s["rft"]))
@@ -217,12 +278,15 @@ def print_summary(s: dict) -> None:
         print(f"\nagainst RFT ({p}): {d['verdict']}")
         for e in d["selected"]:
             print(f"  selected {e['effect']} {e['parameters']} ci {e['ci']} held-out "
-                  f"{e['heldout_error_before']:.2e} -> {e['heldout_error_after']:.2e} m")
+                  f"{_mm(e['heldout_error_before'])} -> {_mm(e['heldout_error_after'])} mm")
         for t in d["discovered"]:
             print(f"  discovered {t['term']} {t['parameters']} ci {t['ci']} held-out "
-                  f"{t['heldout_error_before']:.2e} -> {t['heldout_error_after']:.2e} m: "
+                  f"{_mm(t['heldout_error_before'])} -> {_mm(t['heldout_error_after'])} mm: "
                   f"{t['description']}")
         print("  " + d["explanation"].replace("\n", "\n  "))
+        print("  best friction_scale per run alone: " + ", ".join(
+            f"{r['frequency_hz']:g} Hz {r['scale']:.2f} ({_mm(r['rms_m'])} mm)"
+            for r in d.get("friction_scale_per_run", [])))
 
 
 if __name__ == "__main__":
