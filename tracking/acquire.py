@@ -29,6 +29,9 @@ from .camera import CONTAINER_LENGTH, CONTAINER_WIDTH
 SCALE_RANGE = (0.4, 3.0)
 #: A pair must beat the best other pair by this factor of summed contrast to be chosen.
 PAIR_MARGIN = 1.25
+#: Colour distance (grey levels) from the background median beyond which a sample shows
+#: something other than the bed at a pixel (see Background.unsure).
+UNSURE_LEVEL = 20.0
 #: Tolerance (m) on the container outline: the calibration is not perfect.
 CONTAINER_TOL = 0.015
 
@@ -121,8 +124,29 @@ class Background:
         if self._median is None or (refresh and self._new >= 5):
             stack = np.stack([s for _, s in self.samples])
             self._median = np.median(stack, axis=0).astype(np.uint8)
+            self._unsure = None
             self._new = 0
         return self._median
+
+    def unsure(self, x0: int, y0: int, x1: int, y1: int) -> float:
+        """Mean fraction, over full-resolution pixels [x0, x1) x [y0, y1), of the samples
+        that disagree with the median (colour distance > :data:`UNSURE_LEVEL`).
+
+        A marker passing a pixel is in a few samples only; something that stood still over
+        much of the sampled time (a hand held over the bed) is in many, and where it was the
+        median may be wrong: once it has gone, the bed seen again differs from the median
+        there - a "ghost" that is not a marker."""
+        if self.image(refresh=False) is None:
+            return 0.0
+        if getattr(self, "_unsure", None) is None:
+            med = self._median.astype(np.float32)
+            acc = np.zeros(med.shape[:2], np.float32)
+            for _, s in self.samples:
+                acc += difference(s, med, 1.0) > UNSURE_LEVEL
+            self._unsure = acc / len(self.samples)
+        f = self.factor
+        patch = self._unsure[y0 // f:max(y1 // f, y0 // f + 1), x0 // f:max(x1 // f, x0 // f + 1)]
+        return float(patch.mean()) if patch.size else 0.0
 
 
     def region(self, x0: int, y0: int, x1: int, y1: int) -> np.ndarray | None:

@@ -62,6 +62,15 @@ class TrackerParams:
     init_contrast: float = 1.25
 
 
+#: Above this mean fraction of background samples in doubt (acquire.Background.unsure), a
+#: difference to the background does not show that something moves there.
+GHOST_UNSURE = 0.3
+#: A marker must move at least this far (px) over its first :data:`STILL_FRAMES`
+#: detections (as its template places them); one that does not is a "ghost": where something stood
+#: still while the background was learned (a hand held over the bed), the bed seen again
+#: differs from the background, and stays put.
+STILL_PX = 0.3
+STILL_FRAMES = 6
 #: Detections of a marker before its appearance template starts learning.
 TEMPLATE_AFTER = 15
 
@@ -140,6 +149,8 @@ class FrameTracker:
         #: The last acquisition attempt (candidates and choice), for previews.
         self.last_attempt: acquire.PairChoice | None = None
         self.hinted = {n: n in calib.marker_colors for n in NAMES}
+        #: Ghosts found (px): blobs that were taken for a marker but never moved.
+        self._ghosts: list[np.ndarray] = []
 
     def prime(self, frames) -> None:
         """Learn the static background from frames ``(t_s, bgr)`` sampled over the video
@@ -223,7 +234,7 @@ class FrameTracker:
         if frame is not None and r:
             # A ball cut by the frame's edge: its centre would be measured inwards (so the
             # margin: the radius, its blur and the codec's edge blocks).
-            m = r + 2.0
+            m = r + 1.0
             if not (m <= c.x <= frame.shape[1] - 1 - m and m <= c.y <= frame.shape[0] - 1 - m):
                 return False
         if st.colour is not None and st.n_det >= 3 and self.specs[st.name].motion:
@@ -253,11 +264,19 @@ class FrameTracker:
                 return False
             if not np.all(np.isfinite(p)):
                 return False    # learned, but no room to match it: the ball is cut by the edge
-            c.x, c.y, c.placed = float(p[0]), float(p[1]), True
             if near:
+                c.x, c.y, c.placed = float(p[0]), float(p[1]), True
                 return True
-            if not self._moves(c, st):
+            # Elsewhere the template only vetoes: placing a far candidate by it would move a
+            # look-alike onto whatever matches best nearby.
+            motion = self._moves(c, st)
+            if motion is False:
                 return False    # matches the ball's look but is part of the static bed
+            if motion is None and not tpl.convincing(self._frame, c.xy,
+                                                     search=max(2.0, 0.5 * st.radius)):
+                # Where the background is in doubt (a hand stood there) motion proves
+                # nothing: the ball's own look must carry the whole weight.
+                return False
         settled = st.n_det >= (self.params.learn_frames if self.specs[st.name].motion else 3)
         if st.area is not None and settled:
             lo, hi = self.params.area_range
@@ -265,9 +284,31 @@ class FrameTracker:
                 return False  # partly hidden (hand, wire) or merged with something: not trusted
         return True
 
-    def _moves(self, c: locate.Candidate, st: MarkerState) -> bool:
+    def _near_ghost(self, xy: np.ndarray) -> bool:
+        return any(np.hypot(*(xy - g)) < 2.0 * self.radius for g in self._ghosts)
+
+    def _is_ghost(self, st: MarkerState) -> bool:
+        """Whether the early detections of ``st`` (placed by its template, to a tenth of a
+        pixel) never moved: then the track was a ghost, and is dropped - its observations
+        become lost, and acquisition avoids the place from then on."""
+        obs = [o for o, *_ in st.early[:STILL_FRAMES] if o.status == DETECTED]
+        if len(obs) < STILL_FRAMES:
+            return False
+        pts = np.array([[o.x, o.y] for o in obs])
+        if float(np.max(np.hypot(*(pts - pts[0]).T))) >= STILL_PX:
+            return False
+        self._ghosts.append(pts.mean(axis=0))
+        for o, *_ in st.early:
+            o.x, o.y, o.score, o.status = math.nan, math.nan, 0.0, LOST
+        self.reasons[st.name]["a blob that never moved (the background was learned with "
+                              "something standing there)"] += len(st.early)
+        self.states[st.name] = MarkerState(st.name)
+        return True
+
+    def _moves(self, c: locate.Candidate, st: MarkerState) -> bool | None:
         """Whether the frame differs from the static background at ``c`` (a marker moves
-        with the body; a look-alike of the bed's own colour is part of the bed)."""
+        with the body; a look-alike of the bed's own colour is part of the bed); None where
+        the background itself is in doubt (:meth:`.acquire.Background.unsure`)."""
         if not self.background.ready or getattr(self, "_frame", None) is None:
             return True
         r = max(1, int(0.7 * (st.radius or self.radius)))
@@ -281,6 +322,8 @@ class FrameTracker:
         d = acquire.difference(self._frame[y - r:y + r + 1, x - r:x + r + 1], bg,
                                self.background.frame_gain)
         level = max(locate.MOTION_LEVEL, 0.5 * self.specs[st.name].motion_level)
+        if self.background.unsure(x - r, y - r, x + r + 1, y + r + 1) > GHOST_UNSURE:
+            return None      # the background is in doubt there: no evidence either way
         return float(np.median(d)) >= level
 
     # ---- per frame ------------------------------------------------------------------------------------
@@ -444,6 +487,8 @@ class FrameTracker:
         taken = [found[n].xy for n in NAMES if found[n] is not None]
         blobs = [b for b in blobs if all(np.hypot(*(b.xy - p)) > 1.5 * b.radius for p in taken)]
         if len(missing) == 2:
+            # Blobs found to stand still where a marker was taken (ghosts) are not markers.
+            blobs = [b for b in blobs if not self._near_ghost(b.xy)]
             choice = acquire.choose_pair(blobs, self._world, self.sep_range, self.travel)
             self.last_attempt = choice
             if choice.head is None:
@@ -465,7 +510,9 @@ class FrameTracker:
             b.world = self._world(b.xy)
             if not acquire.inside_container(b.world):
                 continue
-            if st.radius is not None and not 0.6 <= b.radius / st.radius <= 1.0 / 0.6:
+            # Wide: the learned radius is a silhouette fit (low by up to a third on patchy
+            # silhouettes) and a moving blob carries blur.
+            if st.radius is not None and not 0.5 <= b.radius / st.radius <= 2.0:
                 continue
             cost = 0.0
             if w_other is not None:
@@ -624,7 +671,8 @@ class FrameTracker:
                                    search=max(2.0, 0.5 * st.radius))
             if p is not None and np.all(np.isfinite(p)):
                 obs.x, obs.y = float(p[0] + x0), float(p[1] + y0)
-        st.early = []
+        if not self._is_ghost(st):
+            st.early = []
 
     def _by_template(self, img: np.ndarray, st: MarkerState, c: locate.Candidate) -> None:
         """Place detection ``c`` by the ball's learned appearance (see :mod:`.template`) and

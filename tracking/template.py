@@ -32,6 +32,8 @@ MASK_RADIUS = 0.85
 #: levels^2), is not the ball (hidden, merged with something).
 MAX_MISMATCH = 4.0
 MISMATCH_FLOOR = 10.0
+#: A match this close to the typical mismatch convinces on its own (no motion evidence).
+CONVINCING = 1.5
 
 
 #: :meth:`BallTemplate.refine` cannot tell (window outside the image, nothing learned yet).
@@ -138,6 +140,7 @@ class BallTemplate:
         self._patches = []
         # Twice: each learning patch is part of the mean it is compared with.
         self.mismatch = 2.0 * float(np.median(res)) if res else None
+        self._mismatch0 = self.mismatch
 
     def _match(self, img: np.ndarray, xy: np.ndarray, search: float, check: bool = True,
                moves: int = 2):
@@ -176,6 +179,14 @@ class BallTemplate:
         dy = _vertex(ssd[j - 1, i], ssd[j, i], ssd[j + 1, i])
         return np.array([wx0 + m + i + dx, wy0 + m + j + dy], float), mis
 
+    def convincing(self, img: np.ndarray, xy: np.ndarray, search: float) -> bool:
+        """Whether the ball matches the template near ``xy`` about as well as it usually does
+        (within :data:`CONVINCING` x the typical mismatch): appearance alone as evidence."""
+        if self.mean is None or self.mismatch is None:
+            return False
+        out = self._match(img, xy, search, check=False)
+        return out is not None and out[0] is not None and out[1] <= CONVINCING * self.mismatch
+
     def refine(self, img: np.ndarray, xy: np.ndarray, search: float) -> np.ndarray | None:
         """Sub-pixel position (px) of the best match of the template within ``search`` px of
         ``xy``; None when nothing there matches it well (hidden, merged), :data:`UNKNOWN` when
@@ -185,9 +196,12 @@ class BallTemplate:
         out = self._match(img, xy, search)
         if out is None:
             return UNKNOWN
-        if out[0] is not None and self.mismatch is not None:
-            # The ball's look drifts across the view (light, perspective): so does the scale.
-            self.mismatch += FOLLOW * (out[1] - self.mismatch)
+        if out[0] is not None and self.mismatch is not None and out[1] < 2.0 * self.mismatch:
+            # The ball's look drifts across the view (light, perspective): so does the scale;
+            # only clear matches teach it, and it stays within a few times the learned one, or
+            # a hand arriving slowly would raise it until it accepted anything.
+            self.mismatch = min(self.mismatch + FOLLOW * (out[1] - self.mismatch),
+                                4.0 * self._mismatch0)
         return out[0]
 
 
