@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from collections import Counter
+from collections import Counter, deque
 
 from . import acquire, locate, preprocess
 from .calibration import Calibration
@@ -71,6 +71,10 @@ GHOST_UNSURE = 0.3
 #: differs from the background, and stays put.
 STILL_PX = 0.3
 STILL_FRAMES = 6
+#: Motion is seen against a frame this far away in time (s); a blob of which less than
+#: MOVED_FRACTION of the pixels changed over it does not move.
+MOTION_LAG = 0.05
+MOVED_FRACTION = 0.4
 #: Detections of a marker before its appearance template starts learning.
 TEMPLATE_AFTER = 15
 
@@ -151,12 +155,18 @@ class FrameTracker:
         self.hinted = {n: n in calib.marker_colors for n in NAMES}
         #: Ghosts found (px): blobs that were taken for a marker but never moved.
         self._ghosts: list[np.ndarray] = []
+        #: Frames to see motion against: the last few, and (offline) the first ones of the
+        #: video from prime(), so that the very first frame can be judged too.
+        self._recent: deque = deque(maxlen=8)
+        self._ahead: list = []
 
     def prime(self, frames) -> None:
         """Learn the static background from frames ``(t_s, bgr)`` sampled over the video
         before tracking it (offline: the first seconds), so acquisition can start at once."""
         for t, img in frames:
             self.background.offer(img, t)
+            if not self._ahead or t - self._ahead[0][0] <= 2 * MOTION_LAG:
+                self._ahead.append((t, img))
 
     # ---- set-up on the first frame ------------------------------------------------------------------
     def _init_specs(self, img: np.ndarray) -> None:
@@ -284,6 +294,31 @@ class FrameTracker:
                 return False  # partly hidden (hand, wire) or merged with something: not trusted
         return True
 
+    def _motion_ref(self, t: float) -> np.ndarray | None:
+        """The frame (past, or offline the video's first ones) nearest :data:`MOTION_LAG` s
+        away from ``t``; None without one at least half that far."""
+        best, best_d = None, math.inf
+        for tr, img in list(self._recent) + self._ahead:
+            lag = abs(tr - t)
+            if lag >= 0.5 * MOTION_LAG and abs(lag - MOTION_LAG) < best_d:
+                best, best_d = img, abs(lag - MOTION_LAG)
+        return best
+
+    def _changed(self, b: acquire.Blob, ref: np.ndarray) -> float:
+        """Fraction of the pixels of blob ``b``'s disc (1.2 radii) that differ between the
+        current frame and ``ref`` by more than the motion level."""
+        img = self._frame
+        r = int(math.ceil(1.2 * b.radius))
+        x, y = int(round(b.x)), int(round(b.y))
+        h, w = img.shape[:2]
+        x0, x1, y0, y1 = max(x - r, 0), min(x + r + 1, w), max(y - r, 0), min(y + r + 1, h)
+        if x1 <= x0 or y1 <= y0 or ref.shape != img.shape:
+            return 1.0
+        d = acquire.difference(img[y0:y1, x0:x1], ref[y0:y1, x0:x1], 1.0)
+        yy, xx = np.mgrid[y0:y1, x0:x1]
+        disc = np.hypot(xx - b.x, yy - b.y) <= 1.2 * b.radius
+        return float(np.mean(d[disc] > locate.MOTION_LEVEL)) if disc.any() else 1.0
+
     def _near_ghost(self, xy: np.ndarray) -> bool:
         return any(np.hypot(*(xy - g)) < 2.0 * self.radius for g in self._ghosts)
 
@@ -339,6 +374,7 @@ class FrameTracker:
         self.background.offer(img, t)
         self.background.set_frame(img)
         self._frame = img            # for the template test of _looks_right
+        self._t = t
         found: dict[str, locate.Candidate | None] = {n: None for n in NAMES}
         if self.seeds and self.frame_index == 0:
             self._start_from_seeds(img, found)
@@ -374,6 +410,7 @@ class FrameTracker:
                 out[n] = Observation(float(p[0]), float(p[1]), 0.0, PREDICTED)
             else:
                 out[n] = Observation(math.nan, math.nan, 0.0, LOST)
+        self._recent.append((t, img))
         self.frame_index += 1
         return out
 
@@ -487,8 +524,15 @@ class FrameTracker:
         taken = [found[n].xy for n in NAMES if found[n] is not None]
         blobs = [b for b in blobs if all(np.hypot(*(b.xy - p)) > 1.5 * b.radius for p in taken)]
         if len(missing) == 2:
-            # Blobs found to stand still where a marker was taken (ghosts) are not markers.
+            # Blobs found to stand still where a marker was taken (ghosts) are not markers;
+            # nor blobs that do not change from a frame a moment away (the bed seen again
+            # where the background was learned wrong), while others do.
             blobs = [b for b in blobs if not self._near_ghost(b.xy)]
+            ref = self._motion_ref(t)
+            if ref is not None:
+                moving = [b for b in blobs if self._changed(b, ref) >= MOVED_FRACTION]
+                if len(moving) >= 2:
+                    blobs = moving
             choice = acquire.choose_pair(blobs, self._world, self.sep_range, self.travel)
             self.last_attempt = choice
             if choice.head is None:
