@@ -92,10 +92,11 @@ class Background:
         if self._median is None:
             self.frame_gain = None
             return
-        self.frame_gain = brightness_gain(self._small(img[::4, ::4]) if self.factor == 1
-                                          else self._small(img)[::4, ::4],
-                                          self._median[::4, ::4] if self.factor == 1
-                                          else self._median[::4, ::4])
+        # Point samples of both at the same places (no resize of the whole frame: per frame).
+        f = self.factor
+        bg = self._median[::4, ::4]
+        im = img[f // 2::4 * f, f // 2::4 * f][:bg.shape[0], :bg.shape[1]]
+        self.frame_gain = brightness_gain(im, bg[:im.shape[0], :im.shape[1]])
 
     def offer(self, img: np.ndarray, t: float) -> None:
         """Keep ``img`` (time ``t`` s) as a sample if it is ``every_s`` after the last one."""

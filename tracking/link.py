@@ -424,17 +424,21 @@ class FrameTracker:
             half += min(self._max_step_px(dt), 8 * r)
         spec = self.specs[st.name]
         refresh = st.noise is None or st.noise_age >= 10
+        placed = st.template is not None and st.template.ready
         cands, noise = locate.locate_roi(img, pred, int(math.ceil(half)), spec,
                                          noise=None if refresh else st.noise,
                                          background=self.background,
-                                         mast=self.calib.mast_vector(pred))
+                                         mast=self.calib.mast_vector(pred),
+                                         fit=1 if placed else 2)
         if refresh:
             st.noise, st.noise_age = noise, 0
         st.noise_age += 1
-        good = [c for c in cands if self._looks_right(c, st, near=True)]
-        if not good:
-            return None
-        return min(good, key=lambda c: np.hypot(*(c.xy - pred)) / r + 2 * (1 - c.score))
+        # The cheapest-looking first: the first that passes is taken (each test may match the
+        # template, the costly part).
+        for c in sorted(cands, key=lambda c: np.hypot(*(c.xy - pred)) / r + 2 * (1 - c.score)):
+            if self._looks_right(c, st, near=True):
+                return c
+        return None
 
     def _reacquire(self, img: np.ndarray, t: float, found: dict, missing: list[str]) -> None:
         """Whole-frame search for the ``missing`` markers, gated by geometry and appearance.

@@ -143,7 +143,7 @@ def motion_support(diff: np.ndarray, radius_px: float, level: float = 0.0
 
 def locate_roi(frame: np.ndarray, centre: np.ndarray, half: int, spec: preprocess.FeatureSpec,
                max_n: int = 2, noise: tuple[float, float] | None = None,
-               background=None, mast: np.ndarray | None = None
+               background=None, mast: np.ndarray | None = None, fit: int = 2
                ) -> tuple[list[Candidate], tuple[float, float]]:
     """Candidates within a (2 ``half`` + 1)^2 px window around ``centre`` (px), and the
     feature's (median, sigma) used for their snr.
@@ -151,7 +151,8 @@ def locate_roi(frame: np.ndarray, centre: np.ndarray, half: int, spec: preproces
     ``spec`` says how to compute the feature (marker radius, bed colour, colour hint);
     ``noise`` is a known (median, sigma) of the feature (else measured in the window);
     ``mast`` (px vector from the ball to the image of the ground below it, frame pixels)
-    keeps the mast out of the disc fit. Large
+    keeps the mast out of the disc fit, refitted ``fit`` times about the last fit (0: no fit,
+    e.g. when the caller places the candidates by a learned template). Large
     markers are searched in an area-downsampled copy of the window (about 5 px radius).
     """
     radius_px = spec.radius_px
@@ -201,9 +202,9 @@ def locate_roi(frame: np.ndarray, centre: np.ndarray, half: int, spec: preproces
         if mass <= 0:
             continue
         r_fit = 0.0
-        if silhouette is not None:
+        if silhouette is not None and fit > 0:
             # The centroid found the ball; its rim places it (holes, mast and wire aside).
-            for _ in range(2 if mast_roi is not None else 1):   # the corridor follows the fit
+            for _ in range(fit if mast_roi is not None else 1):   # the corridor follows the fit
                 fx, fy, r_fit = refine.disc_fit(silhouette, fx, fy, sp.radius_px,
                                                 mast=mast_roi)
         snr = (v - med) / sig
