@@ -81,8 +81,8 @@ def test_tracked_without_priors(corpus, seed, changes):
     scores = _score(truth, res)
     for name, (rate, rms) in scores.items():
         assert rate >= 0.95, (name, rate, res.warnings)
-        # 640 x 360: 1.9 mm per pixel; the bench's 960 x 540 corpus holds the 1.5 mm target
-        assert rms < 2.5e-3, (name, rms)
+        # the 1.5 mm target, here at 640 x 360 (1.9 mm per pixel)
+        assert rms < 1.5e-3, (name, rms)
     assert abs(res.kinematics["speed"] / truth.speed - 1) < 0.03
 
 
