@@ -172,7 +172,7 @@ def mast_weights(shape: tuple[int, int], x: float, y: float, radius_px: float,
     dx, dy = xx - x, yy - y
     along = dx * u[0] + dy * u[1]
     across = np.abs(dx * u[1] - dy * u[0])
-    hw = max(1.0, MAST_HALF_WIDTH * radius_px)
+    hw = max(2.5, MAST_HALF_WIDTH * radius_px)
     w[(along > 0.3 * radius_px) & (along < length + radius_px) & (across < hw)] = 0.0
     return w
 
