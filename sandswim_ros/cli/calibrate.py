@@ -1,14 +1,12 @@
 """``sandswim calibrate impact|drag``: fit the DEM contact law (k, G_n) to a measured impact trace;
-fit the RFT law to DEM drag tests of a segment-sized block."""
+fit the RFT law to DEM drag tests of a segment-sized block. The fit files, presets and plots are
+written by :mod:`sandswim_ros.reports.calibrate`."""
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 from ._common import finite_float, float_list
-
-SEED_BROADSIDE_N = 3.2       # N: the seed's drag of one motor-sized block, 4 cm deep, 0.25 m/s
 
 
 def register(sub) -> None:
@@ -72,9 +70,9 @@ tens of minutes on 2 cores; --save-bed keeps it for the next run).""")
 
 def run_impact(args) -> int:
     import numpy as np
-    import yaml
 
     from sandswim_core.errors import UserError
+    from sandswim_ros.reports.calibrate import plot_impact, write_impact_fit
     from sim_node.dem import DemParams, DemSystem, standard_bed
     from sim_node.dem.calibrate import fit_impact, impact_trace, read_trace
 
@@ -92,29 +90,10 @@ def run_impact(args) -> int:
         k=params.k, G_n=params.G_n), max_evaluations=args.evaluations, progress=True)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    (out / "fit.json").write_text(json.dumps({**fit.__dict__, "dem_law": bed.params.law_name},
-                                             indent=2))
-    preset = {k: v for k, v in yaml.safe_load(
-        (Path(__file__).resolve().parents[2] / "sandswim_core" / "presets" / f"{args.preset}.yaml"
-         ).read_text()).items()}
-    preset.update(name="dem-calibrated", k=float(fit.k), G_n=float(fit.G_n),
-                  source=f"sandswim calibrate impact --measured {args.measured} --speed {args.speed:g}: "
-                         f"rms error {fit.rms_error:.3g} m/s^2 after {fit.evaluations} DEM impacts")
-    (out / "dem-calibrated.yaml").write_text(yaml.safe_dump(preset, sort_keys=False))
+    write_impact_fit(out, fit, bed.params.law_name, args.preset, args.measured, args.speed)
     t_sim, a_sim = impact_trace(bed, args.speed, bed.params.replace(k=fit.k, G_n=fit.G_n),
                                 duration=float(t_meas[-1]))
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    fig, ax = plt.subplots(figsize=(6, 4))
-    ax.plot(t_meas * 1e3, a_meas, "k.", ms=3, label="measured")
-    ax.plot(t_sim * 1e3, a_sim, "r-", label=f"DEM k={fit.k:.3g}, G_n={fit.G_n:.3g}")
-    ax.set_xlabel("time from contact (ms)")
-    ax.set_ylabel("ball acceleration (m/s$^2$)")
-    ax.set_title(f"impact at {args.speed:g} m/s")
-    ax.legend()
-    fig.tight_layout()
-    fig.savefig(out / "impact_fit.png", dpi=120)
+    plot_impact(out / "impact_fit.png", t_meas, a_meas, t_sim, a_sim, fit, args.speed)
     print(f"k = {fit.k:.4g} N/m^1.5, G_n = {fit.G_n:.4g} kg/(s m^0.5), rms error "
           f"{fit.rms_error:.3g} m/s^2 ({fit.evaluations} DEM impacts); wrote {out}/")
     del np
@@ -125,6 +104,7 @@ def run_drag(args) -> int:
     from tqdm import tqdm
 
     from sandswim_core.errors import UserError
+    from sandswim_ros.reports.calibrate import SEED_BROADSIDE_N, write_drag
     from sim_node.dem.drag import SEGMENT_SIZE, drag_test, fit_rft, lengthwise_to_broadside, swim_eta
     from sim_node.dem.swim import parse_overrides
 
@@ -154,15 +134,9 @@ def run_drag(args) -> int:
     ratio = lengthwise_to_broadside(fit["C_S"], fit["C_F"], fit["C_L"], fit["cot_gamma0"])
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    (out / "drag.json").write_text(json.dumps(
-        {"points": [pt.__dict__ for pt in points], "fit": fit, "speed": args.speed,
-         "depth": args.depth, "guard": args.guard, "alone_broadside": alone.__dict__,
-         "alone_broadside_force_n": broadside_n, "seed_broadside_force_n": SEED_BROADSIDE_N,
-         "rft_swim_eta": eta, "lengthwise_to_broadside": ratio, "dem_params": overrides,
-         "dem_law": bed.params.law_name, "dem_law_params": bed.params.law},
-        indent=2))
-    _write_drag_preset(out / "dem-calibrated.yaml", fit, args)
-    _plot_drag(out / "drag_fit.png", points, fit)
+    write_drag(out, points, fit, alone, broadside_n, eta, ratio, overrides, bed.params.law_name,
+               bed.params.law, speed=args.speed, depth=args.depth, guard=args.guard,
+               angles=args.angles)
     print(f"C_S = {fit['C_S']:.3g} N/m, C_F = {fit['C_F']:.3g} N/m, C_L = {fit['C_L']:.3g} N/m, "
           f"cot_gamma0 = {fit['cot_gamma0']:.3g} (lengthwise / broadside {ratio:.2f}); one block alone broadside {broadside_n:.3g} N "
           f"(seed {SEED_BROADSIDE_N:g} N); the 7-segment robot in RFT with this fit swims at eta "
@@ -181,37 +155,3 @@ def _drag_bed(path, save_path):
     if save_path:
         bed.save(save_path)
     return bed
-
-
-def _write_drag_preset(path: Path, fit: dict, args) -> None:
-    import yaml
-
-    from sim_node.dem.drag import rft_preset
-
-    preset = rft_preset(fit, args.depth, f"sandswim calibrate drag: DEM block drag at "
-                                         f"{args.speed:g} m/s, guards {args.guard:g} m, "
-                                         f"angles {args.angles}, rms {fit['rms']:.3g} N/m")
-    path.write_text(yaml.safe_dump(preset, sort_keys=False))
-
-
-def _plot_drag(path: Path, points, fit: dict) -> None:
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    import numpy as np
-
-    from sim_node.dem.drag import rft_forces
-
-    psi = np.linspace(0, np.pi / 2, 50)
-    fp, fl = rft_forces(psi, fit["C_S"], fit["C_F"], fit["C_L"], fit["cot_gamma0"])
-    fig, ax = plt.subplots(figsize=(6, 4))
-    ax.plot([pt.psi_deg for pt in points], [pt.f_perp for pt in points], "bo", label="DEM F_perp")
-    ax.plot([pt.psi_deg for pt in points], [pt.f_par for pt in points], "rs", label="DEM F_par")
-    ax.plot(np.degrees(psi), fp, "b-", label="RFT fit F_perp")
-    ax.plot(np.degrees(psi), fl, "r-", label="RFT fit F_par")
-    ax.set_xlabel("psi (deg)")
-    ax.set_ylabel("force per unit length (N/m)")
-    ax.legend()
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)

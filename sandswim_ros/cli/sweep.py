@@ -4,12 +4,12 @@ Each value is one task (a whole simulated wave run, RFT or DEM); tasks run on a
 ``dask.distributed`` cluster: a LocalCluster on this machine by default, or the scheduler at
 ``--scheduler ADDRESS`` (e.g. ``tcp://10.0.0.5:8786``, started with ``dask scheduler`` and
 ``dask worker`` on the machines that do the work; they need this package installed). Results
-are collected into one table (``DIR/sweep.csv``, ``DIR/sweep.json``) and plot (``DIR/sweep.png``).
+are collected into one table (``DIR/sweep.csv``, ``DIR/sweep.json``) and plot (``DIR/sweep.png``),
+written by :mod:`sandswim_ros.reports.sweep`.
 """
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
 from pathlib import Path
@@ -123,6 +123,7 @@ def run(args) -> int:
     from tqdm import tqdm
 
     from sandswim_core.errors import UserError
+    from sandswim_ros.reports.sweep import write_outputs
 
     cfg = config_from_args(args)
     for v in args.values:  # validate every point here, before any worker starts
@@ -155,35 +156,9 @@ def run(args) -> int:
         if cluster is not None:
             cluster.close()
     rows.sort(key=lambda r: r["value"])
-    write_outputs(rows, args.param, out)
+    write_outputs(rows, PARAMETERS[args.param], out)
     for r in rows:
         print(f"{args.param} = {r['value']:g}: eta = {r['eta']:.3f}, speed = {r['speed']:.4f} m/s, "
               f"peak torque = {r['torque_peak']:.3f} N m")
     print(f"wrote {out / 'sweep.csv'}, {out / 'sweep.json'}, {out / 'sweep.png'}")
     return 0
-
-
-def write_outputs(rows: list[dict], param: str, out: Path) -> None:
-    import csv
-
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    keys = list(rows[0])
-    with open(out / "sweep.csv", "w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=keys)
-        w.writeheader()
-        w.writerows(rows)
-    (out / "sweep.json").write_text(json.dumps(rows, indent=2))
-    x = [r["value"] for r in rows]
-    fig, axes = plt.subplots(1, 3, figsize=(11, 3.4))
-    for ax, key, label in zip(axes, ("eta", "speed", "torque_peak"),
-                              ("wave efficiency eta", "speed (m/s)", "peak motor torque (N m)")):
-        ax.plot(x, [r[key] for r in rows], "o-")
-        ax.set_xlabel(PARAMETERS[param])
-        ax.set_ylabel(label)
-        ax.grid(alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(out / "sweep.png", dpi=110)
-    plt.close(fig)

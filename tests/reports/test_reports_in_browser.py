@@ -30,7 +30,7 @@ def _png(path: Path) -> Path:
 
 
 def _webm(path: Path) -> Path:
-    from sandswim_ros.cli._mission import write_webm
+    from sandswim_ros.reports.page import write_webm
 
     frames = [np.full((48, 64, 3), 20 * k, np.uint8) for k in range(12)]
     write_webm(path, frames, 12)
@@ -45,7 +45,7 @@ def _page(tmp_path: Path, body: str) -> Path:
 
 
 def test_good_page_passes_broken_pages_fail(tmp_path):
-    from sandswim_ros.cli._mission import img_tag, video_tag
+    from sandswim_ros.reports.page import img_tag, video_tag
 
     good = img_tag(_png(tmp_path / "a.png"), "a") + video_tag(_webm(tmp_path / "v.webm"), "v")
     assert problems(check_page(_page(tmp_path, good))) == []

@@ -1,12 +1,10 @@
 """The parts of ``sandswim demo`` beyond the frequency sweep: a hardware-in-the-loop run of the
-whole graph and a sim-to-real diagnosis, plus what makes the report one self-contained page
-(images and videos embedded as data URIs, videos encoded VP8/WebM so a browser plays them).
+whole graph and a sim-to-real diagnosis, each with its section of the report (the page's
+images and videos: :mod:`.page`).
 """
 from __future__ import annotations
 
-import base64
 import html
-import json
 import os
 import re
 import subprocess
@@ -14,50 +12,13 @@ import sys
 import time
 from pathlib import Path
 
+from .page import img_tag, video_tag, write_webm
+
 #: The effect the "real" runs of the demo's diagnosis carry. The report names it only after the
 #: diagnosis has been made, beside what the diagnosis found.
 HIDDEN_EFFECT = "servo_speed_limit=4.6"
 #: Rate of the report's videos (frames/s): every n-th camera frame, to keep the page small.
 VIDEO_FPS = 25
-
-
-# --------------------------------------------------------------------------------------------
-# Self-contained HTML
-# --------------------------------------------------------------------------------------------
-def data_uri(path: Path) -> str:
-    mime = {".png": "image/png", ".jpg": "image/jpeg", ".webm": "video/webm",
-            ".mp4": "video/mp4"}[path.suffix.lower()]
-    return f"data:{mime};base64," + base64.b64encode(path.read_bytes()).decode("ascii")
-
-
-def img_tag(path: Path, alt: str) -> str:
-    return (f'<figure><img src="{data_uri(path)}" alt="{html.escape(alt)}" '
-            f'title="{html.escape(path.name)}"></figure>')
-
-
-def video_tag(path: Path, caption: str) -> str:
-    return (f'<figure><video controls muted loop autoplay playsinline width="480" '
-            f'title="{html.escape(path.name)}" src="{data_uri(path)}"></video>'
-            f'<figcaption>{html.escape(caption)}</figcaption></figure>')
-
-
-def write_webm(path: Path, frames, fps: float) -> int:
-    """Encode BGR frames (an iterable of HxWx3 uint8) as VP8 in WebM; returns the frame count."""
-    import cv2
-
-    writer = None
-    n = 0
-    for img in frames:
-        if writer is None:
-            h, w = img.shape[:2]
-            writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"VP80"), fps, (w, h))
-            if not writer.isOpened():
-                raise RuntimeError("OpenCV cannot encode VP8/WebM here")
-        writer.write(img)
-        n += 1
-    if writer is not None:
-        writer.release()
-    return n
 
 
 # --------------------------------------------------------------------------------------------
@@ -219,7 +180,3 @@ physical effect that the nominal model leaves out, and diagnosed with
 <p><b>The concealed effect</b>, named only now: <code>{html.escape(name)}</code> with value
 {html.escape(value)}; the diagnosis is {verdict}.</p>
 {imgs}"""
-
-
-def write_json(path: Path, obj) -> None:
-    path.write_text(json.dumps(obj, indent=1, default=str))
