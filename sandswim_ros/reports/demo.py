@@ -16,6 +16,16 @@ SEED = {"eta_dem": 0.36, "eta_robot": 0.34, "eta_rft_smooth": 0.56, "peak_torque
 # --------------------------------------------------------------------------------------------
 # Plots
 # --------------------------------------------------------------------------------------------
+def _save(fig, out: Path, name: str) -> str:
+    """Lay out, write ``out/name`` (PNG, 110 dpi) and close ``fig``; returns ``name``."""
+    import matplotlib.pyplot as plt
+
+    fig.tight_layout()
+    fig.savefig(out / name, dpi=110)
+    plt.close(fig)
+    return name
+
+
 def make_plots(out: Path, summary: dict, cfg) -> dict[str, str]:
     """The sweep's plots (PNG) in ``out``: {name: file name}."""
     import matplotlib
@@ -53,10 +63,7 @@ def make_plots(out: Path, summary: dict, cfg) -> dict[str, str]:
     ax.set_title("Mast markers (solid: head S1, dashed: tail S7) in the container frame; "
                  f"body outlines at {top['frequency']:g} Hz", fontsize=9)
     ax.legend(fontsize=7, loc="upper left", ncol=2)
-    fig.tight_layout()
-    files["trajectories"] = "trajectories.png"
-    fig.savefig(out / files["trajectories"], dpi=110)
-    plt.close(fig)
+    files["trajectories"] = _save(fig, out, "trajectories.png")
 
     # 2. speed vs frequency with the eta fit
     f = np.array([r["frequency"] for r in runs])
@@ -78,10 +85,7 @@ def make_plots(out: Path, summary: dict, cfg) -> dict[str, str]:
     ax.set_ylim(0, None)
     ax.legend(fontsize=8)
     ax.set_title("Speed vs frequency (cf. seed Fig. 7)", fontsize=10)
-    fig.tight_layout()
-    files["speed"] = "speed_vs_frequency.png"
-    fig.savefig(out / files["speed"], dpi=110)
-    plt.close(fig)
+    files["speed"] = _save(fig, out, "speed_vs_frequency.png")
 
     # 3. torque amplitude per motor
     fig, ax = plt.subplots(figsize=(5.5, 4))
@@ -96,10 +100,7 @@ def make_plots(out: Path, summary: dict, cfg) -> dict[str, str]:
     ax.set_xticks(range(1, n + 1))
     ax.legend(fontsize=8)
     ax.set_title("Joint torque amplitude per motor (cf. seed Fig. 9B)", fontsize=10)
-    fig.tight_layout()
-    files["torque"] = "torque_amplitude.png"
-    fig.savefig(out / files["torque"], dpi=110)
-    plt.close(fig)
+    files["torque"] = _save(fig, out, "torque_amplitude.png")
 
     # 4. torques and joint angles over time at the top frequency
     fig, (a1, a2) = plt.subplots(2, 1, figsize=(8, 5), sharex=True)
@@ -116,10 +117,7 @@ def make_plots(out: Path, summary: dict, cfg) -> dict[str, str]:
     a2.set_xlabel("time (s)")
     a2.set_ylabel("angle (rad)")
     a2.legend(fontsize=8, loc="upper right")
-    fig.tight_layout()
-    files["time"] = "torque_and_angle.png"
-    fig.savefig(out / files["time"], dpi=110)
-    plt.close(fig)
+    files["time"] = _save(fig, out, "torque_and_angle.png")
     return files
 
 
