@@ -743,17 +743,15 @@ class FrameTracker:
             if p is not None:
                 st.template.offer(img, c.xy)
             return
-        bg = None
+        bg, origin = None, (0, 0)
         if self.background.ready:
             r = st.template.half + 3
             x, y = int(round(c.x)), int(round(c.y))
             reg = self.background.region(x - r, y - r, x + r + 1, y + r + 1)
             if reg is not None and reg.shape[:2] == (2 * r + 1, 2 * r + 1):
-                gain = self.background.frame_gain or 1.0
-                # The background cut to the frame's size around the ball only (cheap).
-                bg = np.zeros(img.shape, np.float32)
-                bg[y - r:y + r + 1, x - r:x + r + 1] = reg.astype(np.float32) / gain
-        st.template.offer(img, c.xy, bg, mast=self.calib.mast_vector(c.xy))
+                bg = reg.astype(np.float32) / (self.background.frame_gain or 1.0)
+                origin = (x - r, y - r)
+        st.template.offer(img, c.xy, bg, mast=self.calib.mast_vector(c.xy), bg_origin=origin)
         if st.template.ready:
             self._place_early(st)
 

@@ -85,11 +85,12 @@ class BallTemplate:
         return cv2.getRectSubPix(crop, (size, size), (x - max(x0, 0), y - max(y0, 0)))
 
     def offer(self, img: np.ndarray, xy: np.ndarray, bg: np.ndarray | None = None,
-              mast: np.ndarray | None = None) -> None:
+              mast: np.ndarray | None = None, bg_origin: tuple[int, int] = (0, 0)) -> None:
         """Add the ball seen at ``xy`` (px) in ``img`` to the mean. While learning, ``bg`` (the
-        static background, same size as ``img`` and brightness-matched) gives the ball's
-        silhouette in this frame; the mean silhouette of all learning frames centres the
-        template on the ball (``mast``: see :func:`.refine.mast_weights`)."""
+        static background around the ball, brightness-matched, its top-left pixel at
+        ``bg_origin`` of the frame) gives the ball's silhouette in this frame; the mean
+        silhouette of all learning frames centres the template on the ball (``mast``: see
+        :func:`.refine.mast_weights`)."""
         p = self._patch(img, xy)
         if p is None:
             return
@@ -98,7 +99,8 @@ class BallTemplate:
             return
         self._sum = p if self._sum is None else self._sum + p
         self._patches.append(p)
-        b = self._patch(bg, xy) if bg is not None else None
+        b = (self._patch(bg, np.asarray(xy, float) - np.asarray(bg_origin, float))
+             if bg is not None else None)
         if b is not None:
             d = p - b
             d = np.sqrt((d * d).sum(axis=2)) if d.ndim == 3 else np.abs(d)
