@@ -155,6 +155,8 @@ class FrameTracker:
         self.hinted = {n: n in calib.marker_colors for n in NAMES}
         #: Ghosts found (px): blobs that were taken for a marker but never moved.
         self._ghosts: list[np.ndarray] = []
+        #: The frame being tracked (set by update), for the tests that look at it again.
+        self._frame: np.ndarray | None = None
         #: Frames to see motion against: the last few, and (offline) the first ones of the
         #: video from prime(), so that the very first frame can be judged too.
         self._recent: deque = deque(maxlen=8)
@@ -239,7 +241,7 @@ class FrameTracker:
         ``template=False``: colour and size only (who counts as a look-alike rival)."""
         if c.score < self.params.min_score:
             return False
-        frame = getattr(self, "_frame", None)
+        frame = self._frame
         r = st.radius or self.radius
         if frame is not None and r:
             # A ball cut by the frame's edge: its centre would be measured inwards (so the
@@ -266,7 +268,7 @@ class FrameTracker:
             if not lo <= nc / ns <= hi:
                 return False
         tpl = st.template if template else None
-        if tpl is not None and tpl.ready and getattr(self, "_frame", None) is not None:
+        if tpl is not None and tpl.ready and self._frame is not None:
             # The learned appearance says it better than the blob's size: a ball partly
             # hidden (hand, frame edge) or merged with something does not match it.
             p = tpl.refine(self._frame, c.xy, search=max(2.0, 0.5 * st.radius))
@@ -344,7 +346,7 @@ class FrameTracker:
         """Whether the frame differs from the static background at ``c`` (a marker moves
         with the body; a look-alike of the bed's own colour is part of the bed); None where
         the background itself is in doubt (:meth:`.acquire.Background.unsure`)."""
-        if not self.background.ready or getattr(self, "_frame", None) is None:
+        if not self.background.ready or self._frame is None:
             return True
         r = max(1, int(0.7 * (st.radius or self.radius)))
         x, y = int(round(c.x)), int(round(c.y))
@@ -373,8 +375,7 @@ class FrameTracker:
         self._last_t = t
         self.background.offer(img, t)
         self.background.set_frame(img)
-        self._frame = img            # for the template test of _looks_right
-        self._t = t
+        self._frame = img            # for the template and motion tests of _looks_right
         found: dict[str, locate.Candidate | None] = {n: None for n in NAMES}
         if self.seeds and self.frame_index == 0:
             self._start_from_seeds(img, found)
