@@ -326,13 +326,19 @@ class FrameTracker:
 
     def _is_ghost(self, st: MarkerState) -> bool:
         """Whether the early detections of ``st`` (placed by its template, to a tenth of a
-        pixel) never moved: then the track was a ghost, and is dropped - its observations
-        become lost, and acquisition avoids the place from then on."""
+        pixel) never moved, where the background is in doubt: then the track was a ghost, and
+        is dropped - its observations become lost, and acquisition avoids the place."""
         obs = [o for o, *_ in st.early[:STILL_FRAMES] if o.status == DETECTED]
         if len(obs) < STILL_FRAMES:
             return False
         pts = np.array([[o.x, o.y] for o in obs])
         if float(np.max(np.hypot(*(pts - pts[0]).T))) >= STILL_PX:
+            return False
+        # Standing still is not enough (a robot at rest before its wave starts): a ghost is
+        # where the background itself is in doubt.
+        x, y = (int(round(v)) for v in pts.mean(axis=0))
+        r = int(math.ceil(st.radius or self.radius))
+        if self.background.unsure(x - r, y - r, x + r + 1, y + r + 1) <= GHOST_UNSURE:
             return False
         self._ghosts.append(pts.mean(axis=0))
         for o, *_ in st.early:
