@@ -222,6 +222,9 @@ def track_sequence(frames, calib: Calibration, cfg=None, params: link.TrackerPar
 
 #: Below this fraction of frames detected a marker gets a warning that says why.
 WARN_BELOW = 0.95
+#: A marker whose rim stands out from the bed over less than this fraction of it gets a
+#: warning (its learned template, and so its centre, may sit off the ball's true centre).
+RIM_WARN = 0.8
 #: A track scattering more than this about a smooth path (m RMS) gets a warning.
 NOISY_TRACK_M = 0.8e-3
 
@@ -286,6 +289,14 @@ def honest_warnings(result: TrackResult, tracker) -> list[str]:
         else:
             out.append(f"{name} marker detected in only {det} of {n} frames "
                        f"({100.0 * det / n:.0f} %): {why}")
+    for name in link.NAMES:
+        src = {"head": "tail", "tail": "head"}[name] if labels_swapped else name
+        tpl = tracker.states[src].template
+        if tpl is not None and tpl.rim_seen is not None and tpl.rim_seen < RIM_WARN:
+            r_m = tpl.mask_radius / result.calibration.pixels_per_metre()
+            out.append(f"{name} marker: only {100 * tpl.rim_seen:.0f} % of its rim stands out "
+                       f"from the bed (a ball that looks like the bed behind it): its centre may "
+                       f"be off by up to about {1000 * (1 - tpl.rim_seen) * r_m:.1f} mm")
     out.extend(plausibility_warnings(result, tracker.sep_range))
     if result.kinematics.get("speed") is None and n:
         out.append("no speed or eta: " + str(result.kinematics.get("note",

@@ -56,6 +56,8 @@ class BallTemplate:
         self.mismatch: float | None = None
         #: Shift (px) applied to the mean when it was centred (diagnostics).
         self.offset = np.zeros(2)
+        #: Fraction of the ball's rim visible in the mean silhouette (see _rim_seen).
+        self.rim_seen: float | None = None
         self.mask = self._disc_mask(self.radius)
 
     @property
@@ -129,6 +131,7 @@ class BallTemplate:
         self.mean = cv2.getRectSubPix(self.mean, (size, size), (fx, fy))
         self.offset = np.array([fx - c, fy - c])
         self.mask = self._disc_mask(fr)
+        self.rim_seen = _rim_seen(s, fx, fy, fr, mast)
 
     def _learn_mismatch(self) -> None:
         """How well the ball matches its own mean in the learning frames (their median best
@@ -205,6 +208,23 @@ class BallTemplate:
             self.mismatch = min(self.mismatch + FOLLOW * (out[1] - self.mismatch),
                                 4.0 * self._mismatch0)
         return out[0]
+
+
+def _rim_seen(s: np.ndarray, x: float, y: float, r: float, mast: np.ndarray | None) -> float:
+    """Fraction of the disc's rim (just inside it, the mast's corridor aside) where the
+    silhouette ``s`` (0..1) shows the ball: where a ball looks like the bed behind it, its rim
+    cannot be seen and the disc fitted to it may sit off-centre."""
+    from .refine import mast_weights
+
+    ang = np.linspace(0, 2 * np.pi, 72, endpoint=False)
+    px, py = x + (r - 1.0) * np.cos(ang), y + (r - 1.0) * np.sin(ang)
+    w = mast_weights(s.shape, x, y, r, mast)
+    ix, iy = np.clip(np.round(px).astype(int), 0, s.shape[1] - 1), \
+        np.clip(np.round(py).astype(int), 0, s.shape[0] - 1)
+    keep = w[iy, ix] > 0
+    if not keep.any():
+        return 1.0
+    return float(np.mean(s[iy, ix][keep] > 0.5))
 
 
 def _vertex(a: float, b: float, c: float) -> float:
