@@ -37,11 +37,9 @@ from tracking.calibration import Calibration, load_calibration
 
 def _warm_kernels() -> None:
     """Compile (or load) the numba kernels now, not inside the first camera frame's callback."""
-    import numpy as np
+    from tracking import refine
 
-    from tracking.refine import centroid
-
-    centroid(np.zeros((16, 16), np.float32), 8.0, 8.0, 3.0)
+    refine.warm()
 
 
 class TrackerNode(Node):

@@ -199,3 +199,12 @@ def disc_fit(silhouette: np.ndarray, x: float, y: float, radius_px: float,
                               float(y), float(radius_px), lo * radius_px, hi * radius_px,
                               float(max_shift))
     return fx, fy, fr
+
+
+def warm() -> None:
+    """Compile (or load from the cache) this module's numba kernels on tiny inputs, so that a
+    live tracker does not stall for a compile inside its first frames."""
+    img = np.zeros((16, 16), np.float32)
+    img[6:11, 6:11] = 1.0
+    centroid(img, 8.0, 8.0, 3.0)
+    disc_fit(img, 8.0, 8.0, 3.0, mast=np.array([3.0, 0.0]))

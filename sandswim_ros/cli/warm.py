@@ -25,7 +25,7 @@ def warm_kernels(cfg=None) -> float:
     from sim_node.render import Camera, Renderer
     from sim_node.rft import RFTStepper
     from sim_node.simulate import warm_up
-    from tracking import link
+    from tracking import link, refine
     from tracking.calibration import from_mapping
 
     t0 = time.perf_counter()
@@ -38,6 +38,7 @@ def warm_kernels(cfg=None) -> float:
         cfg.robot.mast_height)), cfg)
     for k in range(3):
         tracker.update(img, 0.01 * k)
+    refine.warm()              # the silhouette fit only runs once a background is learned
     return time.perf_counter() - t0
 
 
