@@ -28,12 +28,13 @@ sys.path.insert(0, str(ROOT))
 from sandswim_core.config import default_config  # noqa: E402
 from sandswim_ros import topics as T  # noqa: E402
 from sandswim_ros.bag import BagReader  # noqa: E402
+from sandswim_ros.msgconv import stamp_to_ns  # noqa: E402
 from sandswim_core.constants import CONTAINER_LENGTH_M as CONTAINER_LENGTH  # noqa: E402
 from sandswim_core.constants import CONTAINER_WIDTH_M as CONTAINER_WIDTH  # noqa: E402
 
 
 def _stamp(msg) -> int:
-    return int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
+    return stamp_to_ns(msg.header.stamp)
 
 
 def analyse(bag: Path) -> dict:

@@ -271,7 +271,7 @@ class FrameTracker:
         if tpl is not None and tpl.ready and self._frame is not None:
             # The learned appearance says it better than the blob's size: a ball partly
             # hidden (hand, frame edge) or merged with something does not match it.
-            p = tpl.refine(self._frame, c.xy, search=max(2.0, 0.5 * st.radius))
+            p = tpl.refine(self._frame, c.xy, search=self._tpl_search(st))
             if p is None:
                 return False
             if not np.all(np.isfinite(p)):
@@ -284,8 +284,7 @@ class FrameTracker:
             motion = self._moves(c, st)
             if motion is False:
                 return False    # matches the ball's look but is part of the static bed
-            if motion is None and not tpl.convincing(self._frame, c.xy,
-                                                     search=max(2.0, 0.5 * st.radius)):
+            if motion is None and not tpl.convincing():
                 # Where the background is in doubt (a hand stood there) motion proves
                 # nothing: the ball's own look must carry the whole weight.
                 return False
@@ -295,6 +294,11 @@ class FrameTracker:
             if not lo * st.area <= c.area <= hi * st.area:
                 return False  # partly hidden (hand, wire) or merged with something: not trusted
         return True
+
+    @staticmethod
+    def _tpl_search(st: MarkerState) -> float:
+        """How far (px) the template looks around a candidate: half the ball's radius."""
+        return max(2.0, 0.5 * st.radius)
 
     def _motion_ref(self, t: float) -> np.ndarray | None:
         """The frame (past, or offline the video's first ones) nearest :data:`MOTION_LAG` s
@@ -723,7 +727,7 @@ class FrameTracker:
         too (the objects already returned are updated: offline tracks use them at the end)."""
         for obs, crop, x0, y0 in st.early:
             p = st.template.refine(crop, np.array([obs.x - x0, obs.y - y0]),
-                                   search=max(2.0, 0.5 * st.radius))
+                                   search=self._tpl_search(st))
             if p is not None and np.all(np.isfinite(p)):
                 obs.x, obs.y = float(p[0] + x0), float(p[1] + y0)
         if not self._is_ghost(st):
@@ -741,7 +745,7 @@ class FrameTracker:
         if c.placed:
             p = c.xy
         else:
-            p = st.template.refine(img, c.xy, search=max(2.0, 0.5 * st.radius))
+            p = st.template.refine(img, c.xy, search=self._tpl_search(st))
             if p is not None and np.all(np.isfinite(p)):
                 c.x, c.y, c.placed = float(p[0]), float(p[1]), True
             else:

@@ -54,6 +54,8 @@ class BallTemplate:
         self._patches: list[np.ndarray] = []
         #: Median best mismatch (grey levels^2 per pixel and channel) of the learning frames.
         self.mismatch: float | None = None
+        #: Mismatch of the last :meth:`refine` (None: it could not match).
+        self.last_mismatch: float | None = None
         #: Shift (px) applied to the mean when it was centred (diagnostics).
         self.offset = np.zeros(2)
         #: Fraction of the ball's rim visible in the mean silhouette (see _rim_seen).
@@ -184,13 +186,11 @@ class BallTemplate:
         dy = _vertex(ssd[j - 1, i], ssd[j, i], ssd[j + 1, i])
         return np.array([wx0 + m + i + dx, wy0 + m + j + dy], float), mis
 
-    def convincing(self, img: np.ndarray, xy: np.ndarray, search: float) -> bool:
-        """Whether the ball matches the template near ``xy`` about as well as it usually does
+    def convincing(self) -> bool:
+        """Whether the last match of :meth:`refine` was about as good as the ball's usual one
         (within :data:`CONVINCING` x the typical mismatch): appearance alone as evidence."""
-        if self.mean is None or self.mismatch is None:
-            return False
-        out = self._match(img, xy, search, check=False)
-        return out is not None and out[0] is not None and out[1] <= CONVINCING * self.mismatch
+        return (self.last_mismatch is not None and self.mismatch is not None
+                and self.last_mismatch <= CONVINCING * self.mismatch)
 
     def refine(self, img: np.ndarray, xy: np.ndarray, search: float) -> np.ndarray | None:
         """Sub-pixel position (px) of the best match of the template within ``search`` px of
@@ -199,6 +199,7 @@ class BallTemplate:
         if self.mean is None:
             return UNKNOWN
         out = self._match(img, xy, search)
+        self.last_mismatch = None if out is None else out[1]
         if out is None:
             return UNKNOWN
         if out[0] is not None and self.mismatch is not None and out[1] < 2.0 * self.mismatch:
